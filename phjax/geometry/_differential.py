@@ -1,0 +1,521 @@
+"""Curvature, torsion, their exact maxima, bending energy and shape (SPEC_PH §7–8, §10).
+
+All quantities come from the preimage polynomials: with ``X = A* A'`` (spatial)
+or ``N = u v' - u' v`` (planar), ``kappa = 2 N / sigma^2`` (signed, planar),
+``kappa = 2 sqrt(X_j^2 + X_k^2) / sigma^2`` (spatial) and
+``tau = (2 X_i rho + 4 (X_j X_k' - X_k X_j') sigma) / (sigma^2 rho)``,
+``rho = 4 (X_j^2 + X_k^2)``.
+
+Exact extrema: the critical points of ``kappa`` are the real roots of
+``N' sigma - 2 N sigma'`` (planar, degree 5) or ``rho' sigma - 4 rho sigma'``
+(spatial, degree 7), and those of ``tau`` the roots of
+``T' sigma rho - T (2 sigma' rho + sigma rho')`` (degree 13). They are isolated
+on a fixed subdivision of [0, 1] (in each panel: the sign changes of the
+polynomial and of its derivative, so up to two roots per panel are found) and
+polished by bisection to machine precision.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import safe_div, safe_sqrt
+from .._validate import is_concrete
+from ._bernstein import poly_der, poly_mul, to_power
+from ._curve import (
+    PHQuintic,
+    _horner_scalar,
+    _preimage_eval,
+    check_curve,
+    check_params,
+)
+from ._quaternion import qconj, qmul
+
+# --------------------------------------------------------------------------
+# preimage polynomials (power basis, last axis = coefficient)
+
+
+def _components(curve: PHQuintic) -> jax.Array:
+    """Power coefficients of the preimage components: ``(*B, k, 3)``."""
+    return jnp.moveaxis(to_power(curve.preimage), -2, -1)
+
+
+def _wedge(a, b):
+    """``a b' - a' b`` for quadratics (exactly degree <= 2): ``(..., 3)``."""
+    return (poly_mul(a, poly_der(b)) - poly_mul(poly_der(a), b))[..., :3]
+
+
+def _planar_polys(curve):
+    c = _components(curve)
+    u, v = c[..., 0, :], c[..., 1, :]
+    n = _wedge(u, v)
+    sigma = poly_mul(u, u) + poly_mul(v, v)
+    return n, sigma
+
+
+def _spatial_polys(curve):
+    c = _components(curve)
+    u, v, p, q = (c[..., i, :] for i in range(4))
+    xi = _wedge(u, v) - _wedge(p, q)
+    xj = _wedge(u, p) + _wedge(v, q)
+    xk = _wedge(u, q) - _wedge(v, p)
+    sigma = poly_mul(u, u) + poly_mul(v, v) + poly_mul(p, p) + poly_mul(q, q)
+    return xi, xj, xk, sigma
+
+
+def _ev(a, t):
+    return _horner_scalar(a, t)
+
+
+def _prep(curve, t):
+    if is_concrete(curve.control_points):
+        check_curve("curve", curve)
+    return check_params("t", t, curve.dtype)
+
+
+def curvature(curve: PHQuintic, t) -> jax.Array:
+    """Curvature at ``t``: signed for planar curves (positive = turning left).
+
+    Args:
+        curve: batch ``(*B)``.
+        t: ``(M,)`` shared parameters (or ``(*B, M)``).
+
+    Returns:
+        ``(*B, M)``; ``0`` on straight stretches (finite gradients).
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from phjax import planar_hermite, curvature
+        >>> c = planar_hermite(jnp.array([0., 0.]), jnp.array([3., 0.]),
+        ...                    jnp.array([3., 0.]), jnp.array([3., 0.]))
+        >>> curvature(c[0], jnp.array([0.5])).tolist()
+        [0.0]
+    """
+    t = _prep(curve, t)
+    return _curvature_jit(curve, t)
+
+
+@jax.jit
+def _curvature_jit(curve, t):
+    if curve.dim == 2:
+        n, sigma = _planar_polys(curve)
+        return safe_div(2 * _ev(n, t), _ev(sigma, t) ** 2)
+    _, xj, xk, sigma = _spatial_polys(curve)
+    num = 2 * safe_sqrt(_ev(xj, t) ** 2 + _ev(xk, t) ** 2)
+    return safe_div(num, _ev(sigma, t) ** 2)
+
+
+def _torsion_polys(curve):
+    xi, xj, xk, sigma = _spatial_polys(curve)
+    rho = 4 * (poly_mul(xj, xj) + poly_mul(xk, xk))
+    w = (poly_mul(xj, poly_der(xk)) - poly_mul(xk, poly_der(xj)))[..., :3]
+    num = 2 * poly_mul(xi, rho) + 4 * poly_mul(w, sigma)
+    return num, rho, sigma
+
+
+def torsion(curve: PHQuintic, t) -> jax.Array:
+    """Torsion at ``t`` (zeros for planar curves).
+
+    Undefined at inflections (``r' x r'' = 0``); there the value is set to 0 and
+    near them it grows without bound (see :func:`max_torsion`).
+
+    Returns:
+        ``(*B, M)``.
+    """
+    t = _prep(curve, t)
+    return _torsion_jit(curve, t)
+
+
+@jax.jit
+def _torsion_jit(curve, t):
+    if curve.dim == 2:
+        return jnp.zeros(curve.batch_shape + t.shape[-1:], dtype=curve.dtype)
+    num, rho, sigma = _torsion_polys(curve)
+    return safe_div(_ev(num, t), _ev(sigma, t) ** 2 * _ev(rho, t))
+
+
+# --------------------------------------------------------------------------
+# exact maxima
+
+
+def _bisect(p, lo, hi, iters: int = 52):
+    """Root of ``p`` in ``[lo, hi]`` when it changes sign there, else ``None``-like.
+
+    Returns ``(root, has_root)``; ``root`` is the midpoint when there is none.
+    """
+    flo = _ev(p, lo)
+    fhi = _ev(p, hi)
+    has = (flo * fhi) <= 0
+    slo = jnp.sign(flo)
+
+    def body(_, c):
+        a, b = c
+        m = 0.5 * (a + b)
+        fm = _ev(p, m)
+        same = jnp.sign(fm) == slo
+        return jnp.where(same, m, a), jnp.where(same, b, m)
+
+    a, b = jax.lax.fori_loop(0, iters, body, (lo, hi))
+    return 0.5 * (a + b), has
+
+
+def _critical_points(g, panels: int, dtype, batch):
+    """Candidate maximisers on [0, 1]: panel ends and up to two roots per panel."""
+    edges = jnp.linspace(0.0, 1.0, panels + 1, dtype=dtype)
+    a = jnp.broadcast_to(edges[:-1], batch + (panels,))
+    b = jnp.broadcast_to(edges[1:], batch + (panels,))
+    r1, _ = _bisect(g, a, b)
+    tm, _ = _bisect(poly_der(g), a, b)
+    r2, _ = _bisect(g, a, tm)
+    r3, _ = _bisect(g, tm, b)
+    return jnp.concatenate([a, b, r1, r2, r3], axis=-1)
+
+
+def _argmax(vals, cands):
+    i = jnp.argmax(vals, axis=-1)
+    v = jnp.take_along_axis(vals, i[..., None], axis=-1)[..., 0]
+    t = jnp.take_along_axis(cands, i[..., None], axis=-1)[..., 0]
+    return v, t
+
+
+def max_curvature(curve: PHQuintic, *, return_param: bool = False):
+    """Exact ``max |kappa|`` over ``t`` in [0, 1] from polynomial roots (SPEC_PH §7.3).
+
+    Args:
+        curve: batch ``(*B)``.
+        return_param: also return the maximising parameter.
+
+    Returns:
+        ``(*B)`` maxima (and ``(*B)`` parameters).
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from phjax import planar_hermite, select_min_energy, max_curvature
+        >>> c = select_min_energy(planar_hermite(
+        ...     jnp.array([0., 0.]), jnp.array([10., 0.]),
+        ...     jnp.array([10., 10.]), jnp.array([0., 10.])))
+        >>> round(float(max_curvature(c)), 6)
+        0.269643
+    """
+    if is_concrete(curve.control_points):
+        check_curve("curve", curve)
+    v, t = _max_curvature_jit(curve)
+    return (v, t) if return_param else v
+
+
+@jax.jit
+def _max_curvature_jit(curve):
+    batch = curve.batch_shape
+    if curve.dim == 2:
+        n, sigma = _planar_polys(curve)
+        g = poly_mul(poly_der(n), sigma) - 2 * poly_mul(n, poly_der(sigma))
+        f = lambda t: jnp.abs(safe_div(2 * _ev(n, t), _ev(sigma, t) ** 2))  # noqa: E731
+    else:
+        _, xj, xk, sigma = _spatial_polys(curve)
+        rho = 4 * (poly_mul(xj, xj) + poly_mul(xk, xk))
+        g = poly_mul(poly_der(rho), sigma) - 4 * poly_mul(rho, poly_der(sigma))
+        f = lambda t: safe_div(safe_sqrt(_ev(rho, t)), _ev(sigma, t) ** 2)  # noqa: E731
+    cands = _critical_points(g, 32, curve.dtype, batch)
+    return _argmax(f(cands), cands)
+
+
+def max_torsion(curve: PHQuintic, *, return_param: bool = False):
+    """Exact ``max |tau|`` over [0, 1] (0 for planar curves).
+
+    Critical points are the roots of a degree-13 polynomial, isolated on 64
+    panels. Near an inflection ``|tau|`` is unbounded; a curve through an exact
+    inflection with non-vanishing torsion numerator returns a huge value, never
+    NaN.
+
+    Returns:
+        ``(*B)`` maxima (and ``(*B)`` parameters with ``return_param``).
+    """
+    if is_concrete(curve.control_points):
+        check_curve("curve", curve)
+    v, t = _max_torsion_jit(curve)
+    return (v, t) if return_param else v
+
+
+@jax.jit
+def _max_torsion_jit(curve):
+    batch = curve.batch_shape
+    if curve.dim == 2:
+        z = jnp.zeros(batch, dtype=curve.dtype)
+        return z, z
+    num, rho, sigma = _torsion_polys(curve)
+    dnum, drho, dsig = poly_der(num), poly_der(rho), poly_der(sigma)
+    h = poly_mul(poly_mul(dnum, sigma), rho) - poly_mul(
+        num, 2 * poly_mul(dsig, rho) + poly_mul(sigma, drho)
+    )
+    cands = _critical_points(h, 64, curve.dtype, batch)
+    big = jnp.asarray(jnp.finfo(curve.dtype).max / 4, dtype=curve.dtype)
+    den = _ev(sigma, cands) ** 2 * _ev(rho, cands)
+    val = jnp.abs(_ev(num, cands))
+    vals = jnp.where(den > 0, safe_div(val, den), jnp.where(val > 0, big, 0.0))
+    return _argmax(vals, cands)
+
+
+# --------------------------------------------------------------------------
+# bending energy
+
+
+def _gl(n: int, dtype):
+    x, w = np.polynomial.legendre.leggauss(n)
+    return jnp.asarray(0.5 * (x + 1), dtype=dtype), jnp.asarray(0.5 * w, dtype=dtype)
+
+
+def energy_integrand(preimage: jax.Array, t: jax.Array) -> jax.Array:
+    """``kappa^2 sigma`` at ``t`` (``(M,)`` or ``(*B, M)``) from the preimage: ``(*B, M)``.
+
+    Planar ``4 N^2 / sigma^3``; spatial ``rho / sigma^3`` (SPEC_PH §8.1).
+    """
+    w = _preimage_eval(preimage, t)
+    tt = t[..., None]
+    dw = 2 * (
+        (preimage[..., 1, None, :] - preimage[..., 0, None, :]) * (1 - tt)
+        + (preimage[..., 2, None, :] - preimage[..., 1, None, :]) * tt
+    )
+    sigma = jnp.sum(w * w, axis=-1)
+    if preimage.shape[-1] == 2:
+        n = w[..., 0] * dw[..., 1] - dw[..., 0] * w[..., 1]
+        num = 4 * n * n
+    else:
+        x = qmul(qconj(w), dw)
+        num = 4 * (x[..., 2] ** 2 + x[..., 3] ** 2)
+    return safe_div(num, sigma**3)
+
+
+def energy_fixed(preimage: jax.Array, nodes: int) -> jax.Array:
+    """Bending energy by a plain ``nodes``-point Gauss–Legendre rule: ``(*B)``."""
+    x, w = _gl(nodes, preimage.dtype)
+    return jnp.sum(energy_integrand(preimage, x) * w, axis=-1)
+
+
+_RATIO, _LEVELS, _PANEL_NODES = 0.25, 16, 16
+
+
+def _newton_min(sigma_power, t, lo, hi):
+    ds, dds = poly_der(sigma_power), poly_der(poly_der(sigma_power))
+    for _ in range(6):
+        g = _ev(ds, t[..., None])[..., 0]
+        h = _ev(dds, t[..., None])[..., 0]
+        step = jnp.where(h > 0, safe_div(g, h), 0.0)
+        t = jnp.clip(t - step, lo, hi)
+    return t
+
+
+def _sigma_minima(sigma_power: jax.Array):
+    """The global minimiser of the speed quartic on [0, 1] and the best point at
+    least 1/4 away from it (the other local minimum when there is one)."""
+    dtype = sigma_power.dtype
+    grid = jnp.linspace(0.0, 1.0, 65, dtype=dtype)
+    vals = _ev(sigma_power, grid)
+    i1 = jnp.argmin(vals, axis=-1)
+    far = jnp.abs(grid - grid[i1][..., None]) >= 0.25
+    i2 = jnp.argmin(jnp.where(far, vals, jnp.inf), axis=-1)
+    out = []
+    for i in (i1, i2):
+        t = grid[i]
+        out.append(_newton_min(sigma_power, t, jnp.clip(t - 1 / 64, 0, 1),
+                               jnp.clip(t + 1 / 64, 0, 1)))
+    return out[0], out[1]
+
+
+def energy_graded(preimage: jax.Array) -> jax.Array:
+    """Bending energy to ~1e-12 relative in float64.
+
+    Gauss–Legendre (16 nodes per panel) on 8 uniform panels refined by panels
+    graded geometrically (ratio 1/4, 16 levels, down to ~2e-10) towards the two
+    lowest local minima of ``sigma`` on [0, 1]: the integrand's poles are the
+    complex roots of ``sigma``, which sit next to those minima when they come
+    close to the interval (near-cusps).
+    """
+    dtype = preimage.dtype
+    from ._curve import speed_coefficients
+
+    sig = speed_coefficients(preimage)
+    sp = to_power(sig[..., None])[..., 0]
+    t1, t2 = _sigma_minima(sp)
+    h = jnp.asarray(_RATIO ** np.arange(1, _LEVELS + 1), dtype=dtype)
+    base = jnp.broadcast_to(
+        jnp.linspace(0.0, 1.0, 9, dtype=dtype), t1.shape + (9,)
+    )
+    parts = [base]
+    for c in (t1, t2):
+        c = c[..., None]
+        parts += [c, jnp.clip(c - h, 0.0, 1.0), jnp.clip(c + h, 0.0, 1.0)]
+    pts = jnp.sort(jnp.concatenate(parts, axis=-1), axis=-1)
+    a, b = pts[..., :-1], pts[..., 1:]
+    x, w = _gl(_PANEL_NODES, dtype)
+    tq = a[..., None] + (b - a)[..., None] * x  # (*B, P, n)
+    shape = tq.shape
+    f = energy_integrand(preimage, tq.reshape(shape[:-2] + (-1,))).reshape(shape)
+    return jnp.sum(jnp.sum(f * w, axis=-1) * (b - a), axis=-1)
+
+
+def bending_energy(curve: PHQuintic, *, nodes: int | None = None) -> jax.Array:
+    """Elastic bending energy ``E = int kappa^2 ds = int_0^1 kappa^2 sigma dt``.
+
+    Args:
+        curve: batch ``(*B)``.
+        nodes: ``None`` (default) for the accurate graded rule (relative error
+            ~1e-12 in float64 even for curves near a cusp, 576 integrand
+            evaluations); an int for a plain ``nodes``-point Gauss–Legendre rule
+            (cheap, for inner loops and ranking; accurate for fair curves, see
+            SPEC_PH §8.2).
+
+    Returns:
+        ``(*B)``; 0 for straight segments.
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from phjax import planar_hermite, bending_energy
+        >>> c = planar_hermite(jnp.array([0., 0.]), jnp.array([1., 0.]),
+        ...                    jnp.array([1., 0.]), jnp.array([1., 0.]))
+        >>> float(bending_energy(c[0]))
+        0.0
+    """
+    if is_concrete(curve.control_points):
+        check_curve("curve", curve)
+    if nodes is None:
+        return _energy_graded_jit(curve.preimage)
+    if not isinstance(nodes, (int, np.integer)) or nodes < 1:
+        raise ValueError(f"`nodes` must be None or an int >= 1, got {nodes!r}")
+    return _energy_fixed_jit(curve.preimage, int(nodes))
+
+
+_energy_graded_jit = jax.jit(energy_graded)
+_energy_fixed_jit = jax.jit(energy_fixed, static_argnums=1)
+
+
+# --------------------------------------------------------------------------
+# rotation index and shape (planar)
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["kind", "inflections", "inflection_mask"],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class ShapeInfo:
+    """Shape of planar PH quintics (SPEC_PH §10).
+
+    Attributes:
+        kind: ``(*B)`` int32: 0 = "C" (no inflection), 1 = "S" (one),
+            2 = "SS" (two inflections).
+        inflections: ``(*B, 2)`` inflection parameters in (0, 1), ascending;
+            unused entries hold 0.
+        inflection_mask: ``(*B, 2)`` bool, which entries are inflections.
+    """
+
+    kind: jax.Array
+    inflections: jax.Array
+    inflection_mask: jax.Array
+
+
+SHAPE_NAMES = ("C", "S", "SS")
+
+
+def _n_bernstein(n):
+    c0, c1, c2 = n[..., 0], n[..., 1], n[..., 2]
+    return c0, c0 + c1 / 2, c0 + c1 + c2
+
+
+def _quadratic_roots(c0, c1, c2):
+    """Both roots of ``c0 + c1 t + c2 t^2`` (real parts; stable formula)."""
+    disc = c1 * c1 - 4 * c2 * c0
+    sq = safe_sqrt(disc)
+    q = -0.5 * (c1 + jnp.where(c1 >= 0, sq, -sq))
+    r1 = safe_div(q, c2, fill=jnp.inf)
+    r2 = safe_div(c0, q, fill=jnp.inf)
+    lin = safe_div(-c0, c1, fill=jnp.inf)
+    r1 = jnp.where(c2 == 0, lin, r1)
+    r2 = jnp.where(c2 == 0, jnp.inf, r2)
+    return jnp.minimum(r1, r2), jnp.maximum(r1, r2), disc
+
+
+def classify_shape(curve: PHQuintic) -> ShapeInfo:
+    """Classify planar PH quintics as C, S or double-inflection (SS) (SPEC_PH §10).
+
+    Sign changes of the signed curvature ``N(t)`` on (0, 1): ``n0 n2 < 0`` -> S;
+    ``n0 n2 > 0`` -> SS iff ``n1 n0 < 0`` and ``n1^2 > n0 n2``, else C.
+
+    Raises:
+        ValueError: for spatial curves (the classification is planar).
+    """
+    if curve.dim != 2:
+        raise ValueError(
+            f"`curve` must be planar (dim 2) for classify_shape, got dim {curve.dim}"
+        )
+    if is_concrete(curve.control_points):
+        check_curve("curve", curve)
+    return _classify_jit(curve)
+
+
+@jax.jit
+def _classify_jit(curve):
+    n, _ = _planar_polys(curve)
+    n0, n1, n2 = _n_bernstein(n)
+    s_shape = n0 * n2 < 0
+    ss_shape = (n0 * n2 > 0) & (n1 * n0 < 0) & (n1 * n1 > n0 * n2)
+    kind = jnp.where(s_shape, 1, jnp.where(ss_shape, 2, 0)).astype(jnp.int32)
+    r_lo, r_hi, _ = _quadratic_roots(n[..., 0], n[..., 1], n[..., 2])
+    in_lo = (r_lo > 0) & (r_lo < 1)
+    in_hi = (r_hi > 0) & (r_hi < 1)
+    one = jnp.where(in_lo, r_lo, r_hi)
+    infl = jnp.stack(
+        [
+            jnp.where(kind == 1, one, jnp.where(kind == 2, r_lo, 0.0)),
+            jnp.where(kind == 2, r_hi, 0.0),
+        ],
+        axis=-1,
+    )
+    mask = jnp.stack([kind >= 1, kind == 2], axis=-1)
+    infl = jnp.where(mask, infl, 0.0)
+    return ShapeInfo(kind, infl, mask)
+
+
+def rotation_index(curve: PHQuintic) -> jax.Array:
+    """Absolute rotation index ``R_abs = (1/2π) int |kappa| ds`` (planar, exact).
+
+    Splits [0, 1] at the inflections; on each piece the tangent angle
+    ``2 arg w`` is monotone, so its increment is exact (SPEC_PH §8.3).
+
+    Returns:
+        ``(*B)``.
+    """
+    if curve.dim != 2:
+        raise ValueError(
+            f"`curve` must be planar (dim 2) for rotation_index, got dim {curve.dim}"
+        )
+    if is_concrete(curve.control_points):
+        check_curve("curve", curve)
+    return _rotation_index_jit(curve)
+
+
+@jax.jit
+def _rotation_index_jit(curve):
+    shape = _classify_jit(curve)
+    n, _ = _planar_polys(curve)
+    dtype = curve.dtype
+    t1 = jnp.where(shape.inflection_mask[..., 0], shape.inflections[..., 0], 1.0)
+    t2 = jnp.where(shape.inflection_mask[..., 1], shape.inflections[..., 1], 1.0)
+    brk = jnp.stack([jnp.zeros_like(t1), t1, jnp.maximum(t1, t2), jnp.ones_like(t1)], -1)
+    w = _preimage_eval(curve.preimage, brk)  # (*B, 4, 2)
+    wa, wb = w[..., :-1, :], w[..., 1:, :]
+    re = wa[..., 0] * wb[..., 0] + wa[..., 1] * wb[..., 1]
+    im = wa[..., 0] * wb[..., 1] - wa[..., 1] * wb[..., 0]
+    raw = 2 * jnp.arctan2(im, re)
+    mid = 0.5 * (brk[..., :-1] + brk[..., 1:])
+    sgn = jnp.sign(_ev(n, mid))
+    fix = (jnp.sign(raw) != sgn) & (sgn != 0) & (raw != 0)
+    turn = jnp.where(fix, raw + 2 * jnp.pi * sgn, raw)
+    width = brk[..., 1:] - brk[..., :-1]
+    turn = jnp.where(width > 0, turn, 0.0)
+    return jnp.sum(jnp.abs(turn), axis=-1) / jnp.asarray(2 * np.pi, dtype=dtype)

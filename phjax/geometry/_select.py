@@ -1,0 +1,178 @@
+"""Choosing among Hermite interpolants (SPEC_PH §4.3, §5.4).
+
+Planar: the four candidates are stacked on a leading axis and scored (minimum
+bending energy by default, or minimum absolute rotation index). Spatial: the
+bending energy is minimised over the torus of free angles ``(Δ1, Δ2)`` by a
+batched grid followed by damped Newton refinement from the best grid points.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._validate import is_concrete
+from ._curve import PHQuintic, check_curve
+from ._differential import _rotation_index_jit, energy_fixed
+from ._hermite import spatial_preimage_for_angles
+
+#: Gauss–Legendre nodes used to rank candidates (never mis-ranked in SPEC_PH §4.3).
+RANKING_NODES = 64
+
+
+def select_min_energy(
+    curves: PHQuintic,
+    *,
+    criterion: str = "energy",
+    return_index: bool = False,
+):
+    """Pick one curve along the leading candidate axis.
+
+    Args:
+        curves: candidates with batch shape ``(C, *B)`` (e.g. the four planar
+            interpolants from :func:`planar_hermite`).
+        criterion: ``"energy"`` (minimum bending energy, 64-node Gauss–Legendre)
+            or ``"rotation_index"`` (minimum absolute rotation index, planar).
+        return_index: also return the chosen index ``(*B)``.
+
+    Returns:
+        :class:`PHQuintic` with batch shape ``*B`` (and the index).
+
+    Examples:
+        >>> import jax.numpy as jnp
+        >>> from phjax import planar_hermite, select_min_energy
+        >>> c, i = select_min_energy(planar_hermite(
+        ...     jnp.array([0., 0.]), jnp.array([1., 0.]),
+        ...     jnp.array([1., 0.]), jnp.array([1., 0.])), return_index=True)
+        >>> int(i)
+        0
+    """
+    if not isinstance(curves, PHQuintic):
+        raise TypeError(f"`curves` must be a PHQuintic, got {type(curves).__name__}")
+    if len(curves.batch_shape) < 1:
+        raise ValueError(
+            "`curves` must have a leading candidate axis, got batch shape ()"
+        )
+    if is_concrete(curves.control_points):
+        check_curve("curves", curves)
+    if criterion not in ("energy", "rotation_index"):
+        raise ValueError(
+            f"`criterion` must be 'energy' or 'rotation_index', got {criterion!r}"
+        )
+    out, idx = _select_jit(curves, criterion)
+    return (out, idx) if return_index else out
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _select_jit(curves, criterion):
+    if criterion == "energy":
+        score = energy_fixed(curves.preimage, RANKING_NODES)
+    else:
+        score = _rotation_index_jit(curves)
+    idx = jnp.argmin(score, axis=0)
+    pick = lambda x: jnp.take_along_axis(  # noqa: E731
+        x, idx[None, ..., None, None], axis=0
+    )[0]
+    return PHQuintic(pick(curves.control_points), pick(curves.preimage)), idx
+
+
+# ---------------------------------------------------------------------------
+# spatial minimum energy over the torus
+
+GRID = 20
+STARTS = 4
+NEWTON_STEPS = 8
+GRID_NODES = 8
+REFINE_NODES = 32
+
+
+def _energy_at(p0, d0, p1, d1, delta, nodes):
+    pre = spatial_preimage_for_angles(p0, d0, p1, d1, delta[..., 0], delta[..., 1])
+    return energy_fixed(pre, nodes)
+
+
+_STENCIL = np.array(
+    [[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]],
+    dtype=np.float64,
+)
+
+
+def _refine_one(p0, d0, p1, d1, delta0):
+    """Trust-region Newton on E(Δ1, Δ2) for one problem.
+
+    Gradient and Hessian from a 3 x 3 central-difference stencil whose step
+    shrinks with the trust radius (down to 1e-6 rad), so the graph stays small
+    (forward evaluations only) and the fixed point approaches ``grad E = 0`` to
+    ~1e-11 rad.
+    """
+    dtype = delta0.dtype
+    stencil = jnp.asarray(_STENCIL, dtype=dtype)
+    f = jax.vmap(lambda x: _energy_at(p0, d0, p1, d1, x, REFINE_NODES))
+
+    def body(_, c):
+        x, fx, radius = c
+        h = jnp.clip(0.05 * radius, 1e-6, 0.05)
+        e = f(x + h * stencil)
+        g = jnp.stack([e[1] - e[2], e[3] - e[4]]) / (2 * h)
+        hxx = (e[1] - 2 * e[0] + e[2]) / h**2
+        hyy = (e[3] - 2 * e[0] + e[4]) / h**2
+        hxy = (e[5] - e[6] - e[7] + e[8]) / (4 * h * h)
+        det = hxx * hyy - hxy * hxy
+        pd = (hxx > 0) & (det > 0)
+        safe_det = jnp.where(pd, det, 1.0)
+        newton = -jnp.stack([hyy * g[0] - hxy * g[1], -hxy * g[0] + hxx * g[1]])
+        newton = newton / safe_det
+        gn = jnp.sqrt(jnp.sum(g * g) + jnp.finfo(dtype).tiny)
+        step = jnp.where(pd, newton, -g / gn * radius)
+        sn = jnp.sqrt(jnp.sum(step * step) + jnp.finfo(dtype).tiny)
+        step = step * jnp.minimum(1.0, radius / sn)
+        xn = x + step
+        fn = f(xn[None])[0]
+        ok = fn <= fx
+        new_radius = jnp.where(ok, jnp.clip(2 * sn, 1e-4, 1.0), radius / 4)
+        return jnp.where(ok, xn, x), jnp.where(ok, fn, fx), new_radius
+
+    f0 = f(delta0[None])[0]
+    x, fx, _ = jax.lax.fori_loop(
+        0, NEWTON_STEPS, body, (delta0, f0, jnp.asarray(0.3, dtype))
+    )
+    return x, fx
+
+
+def _min_energy_single(p0, d0, p1, d1):
+    dtype = p0.dtype
+    g = jnp.arange(GRID, dtype=dtype) * (2 * np.pi / GRID)
+    grid = jnp.stack(jnp.meshgrid(g, g, indexing="ij"), axis=-1).reshape(-1, 2)
+    e = jax.vmap(lambda x: _energy_at(p0, d0, p1, d1, x, GRID_NODES))(grid)
+    eg = e.reshape(GRID, GRID)
+    is_min = jnp.ones_like(eg, dtype=bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            if di or dj:
+                is_min &= eg <= jnp.roll(eg, (di, dj), axis=(0, 1))
+    # start from the lowest grid minima of distinct basins, then the lowest points
+    score = jnp.where(is_min.reshape(-1), e, e + jnp.max(e) - jnp.min(e) + 1.0)
+    _, best = jax.lax.top_k(-score, STARTS)
+    xs, fs = jax.vmap(lambda x: _refine_one(p0, d0, p1, d1, x))(grid[best])
+    i = jnp.argmin(fs)
+    x = xs[i]
+    return jnp.mod(x + np.pi, 2 * np.pi) - np.pi
+
+
+@jax.jit
+def min_energy_angles(p0, d0, p1, d1):
+    """``(Δ1, Δ2)`` of the minimum-bending-energy spatial interpolant, each ``(*B)``.
+
+    Coarse 20 x 20 torus grid (8-node energy, enough to rank basins), trust-region
+    Newton from the 4 lowest grid minima (32-node energy), best result. Non-differentiable selection:
+    the gradient is stopped.
+    """
+    p0, d0, p1, d1 = jnp.broadcast_arrays(p0, d0, p1, d1)
+    batch = p0.shape[:-1]
+    flat = [x.reshape(-1, 3) for x in (p0, d0, p1, d1)]
+    flat = [jax.lax.stop_gradient(x) for x in flat]
+    delta = jax.vmap(_min_energy_single)(*flat).reshape(batch + (2,))
+    return delta[..., 0], delta[..., 1]
