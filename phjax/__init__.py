@@ -29,7 +29,57 @@ from .geometry import spatial_hermite as spatial_hermite
 from .geometry import speed as speed
 from .geometry import torsion as torsion
 
-# -- perception (frames, cameras, triangulation, filtering) --
+# -- frames --
+from .geometry import chain_rmf_frames as chain_rmf_frames
+from .geometry import double_reflection_frames as double_reflection_frames
+from .geometry import erf_frames as erf_frames
+from .geometry import frenet_frames as frenet_frames
+from .geometry import rmf_frames as rmf_frames
+from .geometry import uniform_rmf_frames as uniform_rmf_frames
+
+# -- perception (cameras, triangulation, bounds, filtering) --
+from .perception import KalmanFilterResult as KalmanFilterResult
+from .perception import PinholeCamera as PinholeCamera
+from .perception import SmootherResult as SmootherResult
+from .perception import Triangulation as Triangulation
+from .perception import a_optimality as a_optimality
+from .perception import bearing_covariance as bearing_covariance
+from .perception import camera_pose_from_frame as camera_pose_from_frame
+from .perception import chi2_band as chi2_band
+from .perception import chi2_quantile as chi2_quantile
+from .perception import comm_range_ok as comm_range_ok
+from .perception import comm_range_penalty as comm_range_penalty
+from .perception import constant_velocity_model as constant_velocity_model
+from .perception import coverage_count as coverage_count
+from .perception import coverage_penalty as coverage_penalty
+from .perception import coverage_probability as coverage_probability
+from .perception import d_optimality as d_optimality
+from .perception import field_of_view as field_of_view
+from .perception import fisher_information as fisher_information
+from .perception import ground_footprint as ground_footprint
+from .perception import in_cone as in_cone
+from .perception import in_field_of_view as in_field_of_view
+from .perception import init_from_fix as init_from_fix
+from .perception import init_two_point as init_two_point
+from .perception import intrinsics as intrinsics
+from .perception import intrinsics_from_sensor as intrinsics_from_sensor
+from .perception import kalman_filter as kalman_filter
+from .perception import kalman_predict as kalman_predict
+from .perception import kalman_update as kalman_update
+from .perception import nees as nees
+from .perception import nis as nis
+from .perception import pixel_to_bearing as pixel_to_bearing
+from .perception import posterior_crb as posterior_crb
+from .perception import project as project
+from .perception import rts_smoother as rts_smoother
+from .perception import seen_by_any as seen_by_any
+from .perception import seen_by_at_least as seen_by_at_least
+from .perception import separation_ok as separation_ok
+from .perception import separation_penalty as separation_penalty
+from .perception import triangulate as triangulate
+from .perception import triangulation_crlb as triangulation_crlb
+from .perception import triangulation_loss as triangulation_loss
+from .perception import two_view_triangulate as two_view_triangulate
 
 # -- planning --
 

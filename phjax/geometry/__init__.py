@@ -21,6 +21,12 @@ from ._differential import max_curvature as max_curvature
 from ._differential import max_torsion as max_torsion
 from ._differential import rotation_index as rotation_index
 from ._differential import torsion as torsion
+from ._frames import chain_rmf_frames as chain_rmf_frames
+from ._frames import double_reflection_frames as double_reflection_frames
+from ._frames import erf_frames as erf_frames
+from ._frames import frenet_frames as frenet_frames
+from ._frames import rmf_frames as rmf_frames
+from ._frames import uniform_rmf_frames as uniform_rmf_frames
 from ._hermite import planar_hermite as planar_hermite
 from ._hermite import spatial_hermite as spatial_hermite
 from ._select import select_min_energy as select_min_energy

@@ -154,8 +154,10 @@ def check_curve(name: str, curve) -> PHQuintic:
     """Validate a :class:`PHQuintic` argument eagerly."""
     if not isinstance(curve, PHQuintic):
         raise TypeError(f"`{name}` must be a PHQuintic, got {type(curve).__name__}")
-    check_finite(f"{name}.control_points", curve.control_points)
-    check_finite(f"{name}.preimage", curve.preimage)
+    if not is_concrete(curve.control_points):
+        return curve
+    check_finite(f"{name}.control_points", curve.control_points, 2)
+    check_finite(f"{name}.preimage", curve.preimage, 2)
     return curve
 
 
@@ -233,8 +235,7 @@ def evaluate(curve: PHQuintic, t, *, derivative: int = 0) -> jax.Array:
         >>> evaluate(c, jnp.array([0.0, 0.5, 1.0])).round(6).tolist()
         [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]]
     """
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     if not isinstance(derivative, int) or not 0 <= derivative <= 5:
         raise ValueError(f"`derivative` must be an int in [0, 5], got {derivative!r}")
     t = check_params("t", t, curve.dtype)
@@ -282,8 +283,7 @@ def speed_power(curve: PHQuintic) -> jax.Array:
 
 def speed(curve: PHQuintic, t) -> jax.Array:
     """Parametric speed ``sigma(t) = |r'(t)|`` (a quartic polynomial): ``(*B, M)``."""
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     t = check_params("t", t, curve.dtype)
     return _speed_jit(curve, t)
 
@@ -321,8 +321,7 @@ def arc_length(curve: PHQuintic, t=None) -> jax.Array:
         >>> float(arc_length(c[0]))
         2.0
     """
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     if t is None:
         return _total_length_jit(curve)
     t = check_params("t", t, curve.dtype)
@@ -402,8 +401,7 @@ def param_at_arc_length(curve: PHQuintic, s) -> jax.Array:
     Returns:
         ``(*B, M)`` parameters in [0, 1].
     """
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     s = check_params("s", s, curve.dtype)
     return _param_jit(curve, s)
 
@@ -431,8 +429,7 @@ def sample_uniform(curve: PHQuintic, num: int, *, return_params: bool = False):
     """
     if not isinstance(num, (int, np.integer)) or num < 2:
         raise ValueError(f"`num` must be an int >= 2, got {num!r}")
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     pts, t = _sample_jit(curve, int(num))
     return (pts, t) if return_params else pts
 

@@ -73,8 +73,7 @@ def _ev(a, t):
 
 
 def _prep(curve, t):
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     return check_params("t", t, curve.dtype)
 
 
@@ -202,8 +201,7 @@ def max_curvature(curve: PHQuintic, *, return_param: bool = False):
         >>> round(float(max_curvature(c)), 6)
         0.269643
     """
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     v, t = _max_curvature_jit(curve)
     return (v, t) if return_param else v
 
@@ -235,8 +233,7 @@ def max_torsion(curve: PHQuintic, *, return_param: bool = False):
     Returns:
         ``(*B)`` maxima (and ``(*B)`` parameters with ``return_param``).
     """
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     v, t = _max_torsion_jit(curve)
     return (v, t) if return_param else v
 
@@ -380,8 +377,7 @@ def bending_energy(curve: PHQuintic, *, nodes: int | None = None) -> jax.Array:
         >>> float(bending_energy(c[0]))
         0.0
     """
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     if nodes is None:
         return _energy_graded_jit(curve.preimage)
     if not isinstance(nodes, (int, np.integer)) or nodes < 1:
@@ -453,8 +449,7 @@ def classify_shape(curve: PHQuintic) -> ShapeInfo:
         raise ValueError(
             f"`curve` must be planar (dim 2) for classify_shape, got dim {curve.dim}"
         )
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     return _classify_jit(curve)
 
 
@@ -484,8 +479,11 @@ def _classify_jit(curve):
 def rotation_index(curve: PHQuintic) -> jax.Array:
     """Absolute rotation index ``R_abs = (1/2π) int |kappa| ds`` (planar, exact).
 
-    Splits [0, 1] at the inflections; on each piece the tangent angle
-    ``2 arg w`` is monotone, so its increment is exact (SPEC_PH §8.3).
+    The tangent angle is ``θ = 2 arg w``; writing ``w(t) = c (t - r1)(t - r2)``
+    with its complex roots ``r1, r2`` (closed form), the increment of ``θ`` over
+    ``[a, b]`` is ``2 sum_k arg((b - r_k)/(a - r_k))`` exactly, with no branch
+    ambiguity. Summing ``|Δθ|`` over the pieces between inflections gives
+    ``R_abs`` (SPEC_PH §8.3). Not differentiable (a selection criterion).
 
     Returns:
         ``(*B)``.
@@ -494,28 +492,39 @@ def rotation_index(curve: PHQuintic) -> jax.Array:
         raise ValueError(
             f"`curve` must be planar (dim 2) for rotation_index, got dim {curve.dim}"
         )
-    if is_concrete(curve.control_points):
-        check_curve("curve", curve)
+    check_curve("curve", curve)
     return _rotation_index_jit(curve)
+
+
+def _arg_increment(a, b, r, valid):
+    num = (b - r) * jnp.conj(a - r)
+    return jnp.where(valid, jnp.angle(jnp.where(valid, num, 1.0)), 0.0)
 
 
 @jax.jit
 def _rotation_index_jit(curve):
     shape = _classify_jit(curve)
-    n, _ = _planar_polys(curve)
     dtype = curve.dtype
+    cdt = jnp.result_type(dtype, jnp.complex64)
+    wp = to_power(curve.preimage)  # (*B, 3, 2)
+    a0, a1, a2 = (jax.lax.complex(wp[..., j, 0], wp[..., j, 1]).astype(cdt)
+                  for j in range(3))
+    disc = a1 * a1 - 4 * a2 * a0
+    sq = jnp.sqrt(disc)
+    sq = jnp.where(jnp.real(jnp.conj(a1) * sq) >= 0, sq, -sq)
+    q = -0.5 * (a1 + sq)
+    quad = jnp.abs(a2) > 0
+    lin = (~quad) & (jnp.abs(a1) > 0)
+    r1 = jnp.where(quad, q / jnp.where(quad, a2, 1.0),
+                   -a0 / jnp.where(lin, a1, 1.0))
+    q_ok = quad & (jnp.abs(q) > 0)
+    r2 = a0 / jnp.where(q_ok, q, 1.0)
+    ok1 = quad | lin
     t1 = jnp.where(shape.inflection_mask[..., 0], shape.inflections[..., 0], 1.0)
     t2 = jnp.where(shape.inflection_mask[..., 1], shape.inflections[..., 1], 1.0)
-    brk = jnp.stack([jnp.zeros_like(t1), t1, jnp.maximum(t1, t2), jnp.ones_like(t1)], -1)
-    w = _preimage_eval(curve.preimage, brk)  # (*B, 4, 2)
-    wa, wb = w[..., :-1, :], w[..., 1:, :]
-    re = wa[..., 0] * wb[..., 0] + wa[..., 1] * wb[..., 1]
-    im = wa[..., 0] * wb[..., 1] - wa[..., 1] * wb[..., 0]
-    raw = 2 * jnp.arctan2(im, re)
-    mid = 0.5 * (brk[..., :-1] + brk[..., 1:])
-    sgn = jnp.sign(_ev(n, mid))
-    fix = (jnp.sign(raw) != sgn) & (sgn != 0) & (raw != 0)
-    turn = jnp.where(fix, raw + 2 * jnp.pi * sgn, raw)
-    width = brk[..., 1:] - brk[..., :-1]
-    turn = jnp.where(width > 0, turn, 0.0)
-    return jnp.sum(jnp.abs(turn), axis=-1) / jnp.asarray(2 * np.pi, dtype=dtype)
+    brk = jnp.stack([jnp.zeros_like(t1), t1, jnp.maximum(t1, t2), jnp.ones_like(t1)],
+                    -1).astype(cdt)
+    lo, hi = brk[..., :-1], brk[..., 1:]
+    turn = 2 * (_arg_increment(lo, hi, r1[..., None], ok1[..., None])
+                + _arg_increment(lo, hi, r2[..., None], q_ok[..., None]))
+    return (jnp.sum(jnp.abs(turn), axis=-1) / (2 * np.pi)).astype(dtype)

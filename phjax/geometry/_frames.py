@@ -62,10 +62,11 @@ def _erf_from_values(q: jax.Array) -> jax.Array:
     (a singular point of the curve) gives the identity, with finite gradients.
     """
     a0, a1, a2, a3 = jnp.moveaxis(q, -1, 0)
+    s0, s1, s2, s3 = a0**2, a1**2, a2**2, a3**2
     rows = [
-        [a0**2 + a1**2 - a2**2 - a3**2, 2 * (a1 * a2 - a0 * a3), 2 * (a1 * a3 + a0 * a2)],
-        [2 * (a1 * a2 + a0 * a3), a0**2 - a1**2 + a2**2 - a3**2, 2 * (a2 * a3 - a0 * a1)],
-        [2 * (a1 * a3 - a0 * a2), 2 * (a2 * a3 + a0 * a1), a0**2 - a1**2 - a2**2 + a3**2],
+        [s0 + s1 - s2 - s3, 2 * (a1 * a2 - a0 * a3), 2 * (a1 * a3 + a0 * a2)],
+        [2 * (a1 * a2 + a0 * a3), s0 - s1 + s2 - s3, 2 * (a2 * a3 - a0 * a1)],
+        [2 * (a1 * a3 - a0 * a2), 2 * (a2 * a3 + a0 * a1), s0 - s1 - s2 + s3],
     ]
     m = jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
     n = jnp.sum(q * q, axis=-1)[..., None, None]
@@ -137,14 +138,14 @@ def _safe_atan2(y: jax.Array, x: jax.Array) -> jax.Array:
     return jnp.where(ok, jnp.arctan2(jnp.where(ok, y, 0), jnp.where(ok, x, 1)), 0)
 
 
-def _angle_in_normal_plane(f: jax.Array, v: jax.Array) -> jax.Array:
+def _angle_in_normal_plane(f: jax.Array, v: jax.Array, scale2: jax.Array):
     """Angle of ``v`` (projected on the normal plane) from ``f2`` towards ``f3``.
 
-    A projection shorter than ``64 eps |v|`` (``v`` along the tangent, up to
-    rounding) gives 0, i.e. ``f2``.
+    A projection shorter than ``64 eps sqrt(scale2)`` (``v`` along the tangent,
+    up to rounding) gives 0, i.e. ``f2``.
     """
     y, x = v @ f[:, 2], v @ f[:, 1]
-    small = (x * x + y * y) <= (64 * eps_for(v.dtype)) ** 2 * jnp.sum(v * v)
+    small = (x * x + y * y) <= (64 * eps_for(v.dtype)) ** 2 * scale2
     return _safe_atan2(jnp.where(small, 0, y), jnp.where(small, 0, x))
 
 
@@ -167,13 +168,15 @@ def _theta0_kernel(a: jax.Array, normal: jax.Array) -> jax.Array:
     A normal parallel to the tangent (no projection) falls back to
     ``theta0 = 0`` (``e2(0) = f2(0)``).
     """
-    return _angle_in_normal_plane(_erf_from_values(a[0]), normal)
+    return _angle_in_normal_plane(
+        _erf_from_values(a[0]), normal, jnp.sum(normal * normal)
+    )
 
 
 def _default_theta0_kernel(a: jax.Array) -> jax.Array:
-    """``theta0`` for ``e2(0) = z x t(0)`` (horizontal, left); 0 if ``t`` is vertical."""
+    """``theta0`` for ``e2(0) = z x t(0)`` (horizontal, left); 0 for vertical ``t``."""
     f = _erf_from_values(a[0])
-    return _angle_in_normal_plane(f, _default_normal(f[:, 0]))
+    return _angle_in_normal_plane(f, _default_normal(f[:, 0]), jnp.ones((), a.dtype))
 
 
 def _rmf_kernel(a, t, theta0, panels, nodes):
@@ -677,7 +680,9 @@ def chain_rmf_frames(
     nodes = _checked_static_int("nodes", nodes)
     batch, dtype = curves.batch_shape, curves.dtype
     if len(batch) < 1:
-        raise ValueError("`curves` must have a segment axis: batch shape (*B, K), got ()")
+        raise ValueError(
+            "`curves` must have a segment axis: batch shape (*B, K), got ()"
+        )
     t = _checked_params("t", t, batch, dtype)
     mode, start = _checked_start(theta0, initial_normal, batch[:-1], dtype)
     if mask is None:

@@ -35,9 +35,6 @@ def _check_hermite(p0, d0, p1, d1, dim: int):
     names = ("p0", "d0", "p1", "d1")
     for n, x in zip(names, (p0, d0, p1, d1), strict=True):
         as_checked_array(n, x, (dim,))
-    check_nonzero_vectors("d0", d0, what="a non-zero end derivative")
-    check_nonzero_vectors("d1", d1, what="a non-zero end derivative")
-    check_distinct_points("p0", p0, "p1", p1)
     try:
         np.broadcast_shapes(*(np.shape(x) for x in (p0, d0, p1, d1)))
     except ValueError:
@@ -45,6 +42,9 @@ def _check_hermite(p0, d0, p1, d1, dim: int):
         raise ValueError(
             f"`p0`, `d0`, `p1`, `d1` must have broadcastable batch shapes, got {shapes}"
         ) from None
+    check_nonzero_vectors("d0", d0, what="a non-zero end derivative")
+    check_nonzero_vectors("d1", d1, what="a non-zero end derivative")
+    check_distinct_points("p0", p0, "p1", p1)
 
 
 # ---------------------------------------------------------------------------
