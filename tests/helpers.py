@@ -56,18 +56,37 @@ def generic_torsion(cp, t):
     return np.sum(c * d3, -1) / np.sum(c * c, -1)
 
 
+def _composite_gl(f, panels: int, nodes: int = 16):
+    """Composite Gauss–Legendre of a vectorised ``f`` on [0, 1] (uniform panels)."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    edges = np.linspace(0.0, 1.0, panels + 1)
+    a, b = edges[:-1, None], edges[1:, None]
+    t = (a + (b - a) * 0.5 * (x + 1)).ravel()
+    return float(np.sum(f(t).reshape(panels, nodes) * w * 0.5 * (b - a)))
+
+
 def quad_length(cp):
+    """Arc length by adaptive quadrature of the generic speed |r'(t)|."""
     f = lambda t: np.linalg.norm(bezier_derivs(cp, np.array([t]), 1)[0])  # noqa: E731
     return quad(f, 0.0, 1.0, epsabs=0.0, epsrel=1e-13, limit=500)[0]
 
 
 def quad_energy(cp):
-    def f(t):
-        tt = np.array([t])
-        k = generic_curvature(cp, tt)[0]
-        return k * k * np.linalg.norm(bezier_derivs(cp, tt, 1)[0])
+    """Brute-force bending energy from the generic formulas: composite
+    Gauss–Legendre on 2048 and 4096 uniform panels (16 nodes each), vectorised.
 
-    return quad(f, 0.0, 1.0, epsabs=0.0, epsrel=1e-13, limit=2000)[0]
+    Returns ``(value, error_estimate)`` (the difference of the two rules), so
+    near-cusp curves whose poles the uniform mesh cannot resolve are reported
+    with a large error estimate instead of a wrong value.
+    """
+
+    def f(t):
+        k = generic_curvature(cp, t)
+        return k * k * np.linalg.norm(bezier_derivs(cp, t, 1), axis=-1)
+
+    coarse = _composite_gl(f, 2048)
+    fine = _composite_gl(f, 4096)
+    return fine, abs(fine - coarse)
 
 
 def rotation_2d(angle):

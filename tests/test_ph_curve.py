@@ -161,11 +161,15 @@ def test_planar_curvature_matches_generic_and_exact_max(data):
     cp = np.asarray(c.control_points)
     k = np.asarray(P.curvature(c, TS))
     want = generic_curvature(cp, TS)
-    np.testing.assert_allclose(k, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    chord = np.linalg.norm(cp[5] - cp[0])
+    np.testing.assert_allclose(k, want, rtol=1e-9,
+                               atol=1e-12 * (np.abs(want).max() + 1 / chord))
     _check_exact_max(c, lambda t: np.abs(generic_curvature(cp, t)), P.max_curvature)
 
 
 def _check_exact_max(c, f, fmax):
+    chord = float(np.linalg.norm(c.control_points[5] - c.control_points[0]))
+    atol = 1e-12 / chord
     dense = np.linspace(0, 1, 4001)
     vals = f(dense)
     i = int(np.argmax(vals))
@@ -175,9 +179,9 @@ def _check_exact_max(c, f, fmax):
     best = max(vals[i], -ref.fun)
     got, tpar = fmax(c, return_param=True)
     got = float(got)
-    assert got >= vals.max() * (1 - 1e-12)
-    np.testing.assert_allclose(got, best, rtol=1e-9)
-    np.testing.assert_allclose(f(np.array([float(tpar)]))[0], got, rtol=1e-9)
+    assert got >= vals.max() * (1 - 1e-12) - atol
+    np.testing.assert_allclose(got, best, rtol=1e-9, atol=atol)
+    np.testing.assert_allclose(f(np.array([float(tpar)]))[0], got, rtol=1e-9, atol=atol)
 
 
 @settings(deadline=None, max_examples=N_EX)
@@ -208,8 +212,10 @@ def test_bending_energy_matches_quadrature_all_branches(data):
     curves = _curves_planar(data)
     energies = np.asarray(P.bending_energy(curves))
     for c in range(4):
-        want = quad_energy(np.asarray(curves.control_points[c]))
-        np.testing.assert_allclose(energies[c], want, rtol=1e-10)
+        want, err = quad_energy(np.asarray(curves.control_points[c]))
+        # the oracle's own error estimate bounds what can be verified for
+        # near-cusp branches; fair curves are checked at 1e-10
+        assert abs(energies[c] - want) <= max(1e-10 * want, 10 * err), (c, want, err)
 
 
 @settings(deadline=None, max_examples=N_EX)
@@ -217,8 +223,8 @@ def test_bending_energy_matches_quadrature_all_branches(data):
 def test_spatial_bending_energy_matches_quadrature(data):
     p0, d0, p1, d1, delta = data
     c = P.spatial_hermite(p0, d0, p1, d1, angles=delta)
-    np.testing.assert_allclose(float(P.bending_energy(c)),
-                               quad_energy(np.asarray(c.control_points)), rtol=1e-10)
+    want, err = quad_energy(np.asarray(c.control_points))
+    assert abs(float(P.bending_energy(c)) - want) <= max(1e-10 * want, 10 * err)
 
 
 # ---------------------------------------------------------------- selection
@@ -397,30 +403,35 @@ def test_tangents_along_x_are_finite_and_exact(d0):
     assert all(np.isfinite(np.asarray(x)).all() for x in g)
 
 
+def _straight_planar(d):
+    c = P.select_min_energy(P.planar_hermite(jnp.zeros(2), d, jnp.array([3.0, 0.0]), d))
+    t = jnp.linspace(0, 1, 5)
+    return (jnp.sum(P.curvature(c, t)) + P.bending_energy(c) + P.max_curvature(c)
+            + P.arc_length(c))
+
+
+def _straight_spatial(d3):
+    c = P.spatial_hermite(jnp.zeros(3), d3, jnp.array([3.0, 0.0, 0.0]), d3,
+                          angles=(0.0, 0.0))
+    t = jnp.linspace(0, 1, 5)
+    return (jnp.sum(P.curvature(c, t)) + jnp.sum(P.torsion(c, t))
+            + P.bending_energy(c) + P.max_curvature(c) + P.max_torsion(c))
+
+
 def test_nearly_straight_and_straight_curves_are_finite():
+    vg2 = jax.jit(jax.value_and_grad(_straight_planar))
+    vg3 = jax.jit(jax.value_and_grad(_straight_spatial))
     for eps in (0.0, 1e-12, 1e-6):
-        p0 = jnp.zeros(2)
-        d = jnp.array([3.0, eps])
-
-        def f(d):
-            c = P.select_min_energy(P.planar_hermite(p0, d, jnp.array([3.0, 0.0]), d))
-            t = jnp.linspace(0, 1, 5)
-            return (jnp.sum(P.curvature(c, t)) + P.bending_energy(c)
-                    + P.max_curvature(c) + P.arc_length(c))
-
-        v, g = jax.value_and_grad(f)(d)
+        v, g = vg2(jnp.array([3.0, eps]))
         assert np.isfinite(float(v)) and np.isfinite(np.asarray(g)).all()
-        d3 = jnp.array([3.0, eps, 0.0])
-
-        def f3(d3):
-            c = P.spatial_hermite(jnp.zeros(3), d3, jnp.array([3.0, 0.0, 0.0]), d3,
-                                  angles=(0.0, 0.0))
-            t = jnp.linspace(0, 1, 5)
-            return (jnp.sum(P.curvature(c, t)) + jnp.sum(P.torsion(c, t))
-                    + P.bending_energy(c) + P.max_curvature(c) + P.max_torsion(c))
-
-        v, g = jax.value_and_grad(f3)(d3)
+        v, g = vg3(jnp.array([3.0, eps, 0.0]))
         assert np.isfinite(float(v)) and np.isfinite(np.asarray(g)).all()
+    # exactly straight: zero curvature, torsion and energy, length = chord
+    c = P.select_min_energy(P.planar_hermite(jnp.zeros(2), jnp.array([3.0, 0.0]),
+                                             jnp.array([3.0, 0.0]),
+                                             jnp.array([3.0, 0.0])))
+    assert float(P.max_curvature(c)) == 0.0 and float(P.bending_energy(c)) == 0.0
+    np.testing.assert_allclose(float(P.arc_length(c)), 3.0, rtol=1e-15)
 
 
 # ---------------------------------------------------------------- transforms

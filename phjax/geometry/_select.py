@@ -84,7 +84,7 @@ def _select_jit(curves, criterion):
 
 GRID = 20
 STARTS = 4
-NEWTON_STEPS = 8
+NEWTON_STEPS = 12
 GRID_NODES = 8
 REFINE_NODES = 32
 
@@ -101,44 +101,45 @@ _STENCIL = np.array(
 
 
 def _refine_one(p0, d0, p1, d1, delta0):
-    """Trust-region Newton on E(Δ1, Δ2) for one problem.
+    """Levenberg–Marquardt-damped Newton on E(Δ1, Δ2) for one problem.
 
     Gradient and Hessian from a 3 x 3 central-difference stencil whose step
-    shrinks with the trust radius (down to 1e-6 rad), so the graph stays small
-    (forward evaluations only) and the fixed point approaches ``grad E = 0`` to
-    ~1e-11 rad.
+    follows the last accepted step (1e-6 ... 1e-2 rad), so the graph stays small
+    (forward evaluations only) and the fixed point approaches ``grad E = 0``.
+    The damping ``(H + mu I)`` handles the long curved valleys that near-planar
+    data produce (condition numbers ~1e3).
     """
     dtype = delta0.dtype
     stencil = jnp.asarray(_STENCIL, dtype=dtype)
     f = jax.vmap(lambda x: _energy_at(p0, d0, p1, d1, x, REFINE_NODES))
 
     def body(_, c):
-        x, fx, radius = c
-        h = jnp.clip(0.05 * radius, 1e-6, 0.05)
+        x, fx, mu, h = c
         e = f(x + h * stencil)
         g = jnp.stack([e[1] - e[2], e[3] - e[4]]) / (2 * h)
         hxx = (e[1] - 2 * e[0] + e[2]) / h**2
         hyy = (e[3] - 2 * e[0] + e[4]) / h**2
         hxy = (e[5] - e[6] - e[7] + e[8]) / (4 * h * h)
-        det = hxx * hyy - hxy * hxy
-        pd = (hxx > 0) & (det > 0)
-        safe_det = jnp.where(pd, det, 1.0)
-        newton = -jnp.stack([hyy * g[0] - hxy * g[1], -hxy * g[0] + hxx * g[1]])
-        newton = newton / safe_det
-        gn = jnp.sqrt(jnp.sum(g * g) + jnp.finfo(dtype).tiny)
-        step = jnp.where(pd, newton, -g / gn * radius)
+        # shift so the damped matrix is positive definite
+        lam_min = 0.5 * (hxx + hyy) - jnp.sqrt(0.25 * (hxx - hyy) ** 2 + hxy**2)
+        shift = mu + jnp.maximum(0.0, -lam_min) * 1.5
+        axx, ayy = hxx + shift, hyy + shift
+        det = axx * ayy - hxy * hxy
+        det = jnp.where(det > 0, det, 1.0)
+        step = -jnp.stack([ayy * g[0] - hxy * g[1], -hxy * g[0] + axx * g[1]]) / det
         sn = jnp.sqrt(jnp.sum(step * step) + jnp.finfo(dtype).tiny)
-        step = step * jnp.minimum(1.0, radius / sn)
+        step = step * jnp.minimum(1.0, 0.5 / sn)
         xn = x + step
         fn = f(xn[None])[0]
         ok = fn <= fx
-        new_radius = jnp.where(ok, jnp.clip(2 * sn, 1e-4, 1.0), radius / 4)
-        return jnp.where(ok, xn, x), jnp.where(ok, fn, fx), new_radius
+        scale = jnp.abs(hxx) + jnp.abs(hyy) + 1e-30
+        mu = jnp.where(ok, mu / 4, jnp.maximum(mu * 8, 1e-6 * scale))
+        h = jnp.where(ok, jnp.clip(0.1 * sn, 1e-6, 1e-2), h)
+        return jnp.where(ok, xn, x), jnp.where(ok, fn, fx), mu, h
 
     f0 = f(delta0[None])[0]
-    x, fx, _ = jax.lax.fori_loop(
-        0, NEWTON_STEPS, body, (delta0, f0, jnp.asarray(0.3, dtype))
-    )
+    init = (delta0, f0, jnp.asarray(0.0, dtype), jnp.asarray(1e-2, dtype))
+    x, fx, _, _ = jax.lax.fori_loop(0, NEWTON_STEPS, body, init)
     return x, fx
 
 
@@ -157,9 +158,34 @@ def _min_energy_single(p0, d0, p1, d1):
     score = jnp.where(is_min.reshape(-1), e, e + jnp.max(e) - jnp.min(e) + 1.0)
     _, best = jax.lax.top_k(-score, STARTS)
     xs, fs = jax.vmap(lambda x: _refine_one(p0, d0, p1, d1, x))(grid[best])
-    i = jnp.argmin(fs)
-    x = xs[i]
+    x = xs[jnp.argmin(fs)]
+    # Long flat valleys can hold several nearly equal minima: scan the whole
+    # torus line through the best point along the valley (the Hessian's soft
+    # direction) and refine again from the best point of that line.
+    x = _valley_pass(p0, d0, p1, d1, x, jnp.min(fs))
     return jnp.mod(x + np.pi, 2 * np.pi) - np.pi
+
+
+VALLEY_POINTS = 48
+
+
+def _valley_pass(p0, d0, p1, d1, x, fx):
+    dtype = x.dtype
+    f = lambda z: _energy_at(p0, d0, p1, d1, z, REFINE_NODES)  # noqa: E731
+    h = jnp.asarray(1e-3, dtype)
+    stencil = jnp.asarray(_STENCIL, dtype=dtype)
+    e = jax.vmap(f)(x + h * stencil)
+    hxx = (e[1] - 2 * e[0] + e[2]) / h**2
+    hyy = (e[3] - 2 * e[0] + e[4]) / h**2
+    hxy = (e[5] - e[6] - e[7] + e[8]) / (4 * h * h)
+    # eigenvector of the smaller eigenvalue of [[hxx, hxy], [hxy, hyy]]
+    ang = 0.5 * jnp.arctan2(2 * hxy, hxx - hyy) + 0.5 * np.pi
+    direction = jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+    s = jnp.arange(1, VALLEY_POINTS, dtype=dtype) * (2 * np.pi / VALLEY_POINTS)
+    line = x + s[:, None] * direction
+    ev = jax.vmap(lambda z: _energy_at(p0, d0, p1, d1, z, GRID_NODES * 2))(line)
+    x2, f2 = _refine_one(p0, d0, p1, d1, line[jnp.argmin(ev)])
+    return jnp.where(f2 < fx, x2, x)
 
 
 @jax.jit
