@@ -44,8 +44,24 @@ def check_shape(name: str, x, shape: Sequence[int | None], *, min_batch: int = 0
         raise ValueError(f"`{name}` must have shape {pretty}, got {s}")
 
 
-def check_finite(name: str, x):
-    """Raise if a concrete ``x`` has NaN or inf, naming the first bad batch index."""
+def _where(idx, event_ndim: int) -> str:
+    """'at batch index [..]' (+ component) for an offending element index."""
+    idx = tuple(int(i) for i in idx)
+    nb = len(idx) - event_ndim
+    parts = []
+    if nb > 0:
+        parts.append(f"batch index {_fmt_index(idx[:nb])}")
+    if event_ndim > 0:
+        parts.append(f"component {_fmt_index(idx[nb:])}")
+    return " at " + ", ".join(parts) if parts else ""
+
+
+def check_finite(name: str, x, event_ndim: int = 0):
+    """Raise if a concrete ``x`` has NaN or inf, naming the first bad batch index.
+
+    ``event_ndim`` trailing axes are the element (e.g. 1 for points), the rest are
+    batch axes.
+    """
     if not is_concrete(x):
         return
     a = np.asarray(x)
@@ -55,7 +71,8 @@ def check_finite(name: str, x):
     if bad.any():
         idx = np.argwhere(bad)[0]
         raise ValueError(
-            f"`{name}` must be finite, got {a[tuple(idx)]} at index {_fmt_index(idx)}"
+            f"`{name}` must be finite, got {a[tuple(idx)]}"
+            f"{_where(idx, min(event_ndim, a.ndim))}"
         )
 
 
@@ -83,19 +100,19 @@ def as_checked_array(
     check_shape(name, x, shape)
     if not is_concrete(x):
         return x
+    ev = min(len(tuple(shape)), np.ndim(x))
     if finite:
-        check_finite(name, x)
+        check_finite(name, x, ev)
     a = np.asarray(x)
     if positive and (a <= 0).any():
         idx = np.argwhere(a <= 0)[0]
         raise ValueError(
-            f"`{name}` must be positive, got {a[tuple(idx)]} at index {_fmt_index(idx)}"
+            f"`{name}` must be positive, got {a[tuple(idx)]}{_where(idx, ev)}"
         )
     if nonnegative and (a < 0).any():
         idx = np.argwhere(a < 0)[0]
         raise ValueError(
-            f"`{name}` must be non-negative, got {a[tuple(idx)]} "
-            f"at index {_fmt_index(idx)}"
+            f"`{name}` must be non-negative, got {a[tuple(idx)]}{_where(idx, ev)}"
         )
     return x
 
