@@ -82,5 +82,29 @@ from .perception import triangulation_loss as triangulation_loss
 from .perception import two_view_triangulate as two_view_triangulate
 
 # -- planning --
+from .planning import Certificate as Certificate
+from .planning import ChainParams as ChainParams
+from .planning import DUBINS_WORDS as DUBINS_WORDS
+from .planning import DubinsPath as DubinsPath
+from .planning import Obstacle as Obstacle
+from .planning import PlanConfig as PlanConfig
+from .planning import PlanResult as PlanResult
+from .planning import Pose as Pose
+from .planning import Scenario as Scenario
+from .planning import ScenarioError as ScenarioError
+from .planning import ScenarioOptions as ScenarioOptions
+from .planning import SwarmProblem as SwarmProblem
+from .planning import Vehicle as Vehicle
+from .planning import builtin_scenario as builtin_scenario
+from .planning import certify as certify
+from .planning import dubins_shortest_path as dubins_shortest_path
+from .planning import list_builtin_scenarios as list_builtin_scenarios
+from .planning import load_scenario as load_scenario
+from .planning import plan_problems as plan_problems
+from .planning import plan_swarm as plan_swarm
+from .planning import plan_swarms as plan_swarms
+from .planning import sample_dubins as sample_dubins
+from .planning import save_result as save_result
+from .planning import stack_problems as stack_problems
 
 __version__ = "0.1.0"

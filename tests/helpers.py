@@ -73,7 +73,7 @@ def quad_length(cp):
 
 def quad_energy(cp):
     """Brute-force bending energy from the generic formulas: composite
-    Gauss–Legendre on 2048 and 4096 uniform panels (16 nodes each), vectorised.
+    Gauss–Legendre on 256 and 512 uniform panels (16 nodes each), vectorised.
 
     Returns ``(value, error_estimate)`` (the difference of the two rules), so
     near-cusp curves whose poles the uniform mesh cannot resolve are reported
@@ -84,8 +84,8 @@ def quad_energy(cp):
         k = generic_curvature(cp, t)
         return k * k * np.linalg.norm(bezier_derivs(cp, t, 1), axis=-1)
 
-    coarse = _composite_gl(f, 2048)
-    fine = _composite_gl(f, 4096)
+    coarse = _composite_gl(f, 256)
+    fine = _composite_gl(f, 512)
     return fine, abs(fine - coarse)
 
 

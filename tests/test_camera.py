@@ -304,7 +304,7 @@ def test_validation_messages():
         camera_pose_from_frame(np.stack([np.eye(3), -np.eye(3)]), 0.1)
     with pytest.raises(ValueError, match=r"`mount` must be a rotation"):
         camera_pose_from_frame(np.eye(3), 0.1, mount=2 * np.eye(3))
-    with pytest.raises(ValueError, match=r"`uv` must be finite, got nan at index \[1\]"):
+    with pytest.raises(ValueError, match=r"`uv` must be finite, got nan at component \[1\]"):
         pixel_to_bearing(CAM, r_t1(), np.array([1.0, np.nan]))
     with pytest.raises(ValueError, match=r"`points` must have shape \(\.\.\., 3\)"):
         project(CAM, r_t1(), C0, np.zeros((4, 2)))

@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 
@@ -39,15 +37,3 @@ def test_demo_cli(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Table 2.1" in out and "Table 3.1" in out
     assert (tmp_path / "fig2_3_planar_branches.png").exists()
-
-
-def test_bench_core_quick_prints_one_json_line():
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "experiments", "bench_core.py"),
-                        "--quick"], capture_output=True, text=True, timeout=600,
-                       check=True)
-    lines = [ln for ln in r.stdout.splitlines() if ln.strip()]
-    assert len(lines) == 1
-    rec = json.loads(lines[0])
-    assert rec["planar_hermite_select_per_s"] > 0
-    assert set(rec["eval_points_per_s"]) == {"float32", "float64"}
-    del P

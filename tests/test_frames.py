@@ -625,7 +625,7 @@ def test_hermite_rmf_orthonormal_and_rotation_minimising(p1, h0, h1, gains, angl
 
 def test_validation_errors():
     c = random_spatial(np.random.default_rng(19))
-    with pytest.raises(ValueError, match=r"`t` must be finite, got nan at index \[2\]"):
+    with pytest.raises(ValueError, match=r"`t` must be finite, got nan at batch index \[2\]"):
         rmf_frames(c, jnp.array([0.0, 0.5, jnp.nan]))
     with pytest.raises(ValueError, match=r"`t` must lie in \[0, 1\], got 1.5"):
         frenet_frames(c, jnp.array([0.0, 1.5]))

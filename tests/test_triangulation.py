@@ -188,6 +188,7 @@ def test_chi2_gate_rejects_gross_outlier():
     q, c = line_geometry(4, 200.0)
     d = unit(q - c)
     good = triangulate(c, d, position_sigma=1.0, bearing_sigma=1e-3)
+    d = d.copy()  # jax may alias the NumPy buffer until `good` is computed (async)
     d[2] = unit(d[2] + [0.0, 0.0, 0.05])  # 50 mrad attitude error on one UAV
     bad = triangulate(c, d, position_sigma=1.0, bearing_sigma=1e-3)
     assert bool(good.valid) and not bool(bad.valid) and bool(bad.cheirality)

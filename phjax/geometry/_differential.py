@@ -40,9 +40,13 @@ from ._quaternion import qconj, qmul
 # preimage polynomials (power basis, last axis = coefficient)
 
 
-def _components(curve: PHQuintic) -> jax.Array:
-    """Power coefficients of the preimage components: ``(*B, k, 3)``."""
-    return jnp.moveaxis(to_power(curve.preimage), -2, -1)
+def _components(curve) -> jax.Array:
+    """Power coefficients of the preimage components: ``(*B, k, 3)``.
+
+    ``curve`` is a :class:`PHQuintic` or a bare preimage array ``(*B, 3, k)``.
+    """
+    pre = curve.preimage if isinstance(curve, PHQuintic) else curve
+    return jnp.moveaxis(to_power(pre), -2, -1)
 
 
 def _wedge(a, b):
@@ -168,17 +172,46 @@ def _critical_points(g, panels: int, dtype, batch):
     edges = jnp.linspace(0.0, 1.0, panels + 1, dtype=dtype)
     a = jnp.broadcast_to(edges[:-1], batch + (panels,))
     b = jnp.broadcast_to(edges[1:], batch + (panels,))
-    r1, _ = _bisect(g, a, b)
-    tm, _ = _bisect(poly_der(g), a, b)
-    r2, _ = _bisect(g, a, tm)
-    r3, _ = _bisect(g, tm, b)
-    return jnp.concatenate([a, b, r1, r2, r3], axis=-1)
+    # roots of g and of g' in each panel (one stacked bisection) ...
+    dg = jnp.pad(poly_der(g), [(0, 0)] * (g.ndim - 1) + [(0, 1)])
+    both, _ = _bisect(jnp.stack([g, dg]), jnp.stack([a, a]), jnp.stack([b, b]))
+    r1, tm = both[0], both[1]
+    # ... then the roots of g on either side of the root of g'
+    halves, _ = _bisect(jnp.stack([g, g]), jnp.stack([a, tm]), jnp.stack([tm, b]))
+    return jnp.concatenate([a, b, r1, halves[0], halves[1]], axis=-1)
 
 
 def _argmax(vals, cands):
     i = jnp.argmax(vals, axis=-1)
     v = jnp.take_along_axis(vals, i[..., None], axis=-1)[..., 0]
     t = jnp.take_along_axis(cands, i[..., None], axis=-1)[..., 0]
+    return v, t
+
+
+def _maximise(f, g, panels, dtype, batch):
+    """``max f`` on [0, 1]: the roots of ``g`` (critical points), a 257-point
+    safety grid, then Newton polishing of ``f`` itself at the best candidate
+    (elementwise in ``t``, derivatives by forward-mode autodiff)."""
+    cands = _critical_points(g, panels, dtype, batch)
+    grid = jnp.broadcast_to(jnp.linspace(0.0, 1.0, 257, dtype=dtype), batch + (257,))
+    cands = jnp.concatenate([cands, grid], axis=-1)
+    v, t = _argmax(f(cands), cands)
+    t = jax.lax.stop_gradient(t)
+
+    def fs(t):
+        return f(t[..., None])[..., 0]
+
+    def d1(t):
+        return jax.jvp(fs, (t,), (jnp.ones_like(t),))[1]
+
+    for _ in range(4):
+        a, b = jax.jvp(d1, (t,), (jnp.ones_like(t),))
+        step = jnp.where(b < 0, safe_div(a, b), 0.0)
+        tn = jnp.clip(t - jnp.clip(step, -1 / 256, 1 / 256), 0.0, 1.0)
+        vn = fs(tn)
+        better = vn > v
+        t = jnp.where(better, tn, t)
+        v = jnp.where(better, vn, v)
     return v, t
 
 
@@ -218,15 +251,15 @@ def _max_curvature_jit(curve):
         rho = 4 * (poly_mul(xj, xj) + poly_mul(xk, xk))
         g = poly_mul(poly_der(rho), sigma) - 4 * poly_mul(rho, poly_der(sigma))
         f = lambda t: safe_div(safe_sqrt(_ev(rho, t)), _ev(sigma, t) ** 2)  # noqa: E731
-    cands = _critical_points(g, 32, curve.dtype, batch)
-    return _argmax(f(cands), cands)
+    return _maximise(f, g, 32, curve.dtype, batch)
 
 
 def max_torsion(curve: PHQuintic, *, return_param: bool = False):
     """Exact ``max |tau|`` over [0, 1] (0 for planar curves).
 
     Critical points are the roots of a degree-13 polynomial, isolated on 64
-    panels. Near an inflection ``|tau|`` is unbounded; a curve through an exact
+    panels, plus a 257-point safety grid; the best is polished by Newton steps
+    on ``|tau|`` itself. Near an inflection ``|tau|`` is unbounded; a curve through an exact
     inflection with non-vanishing torsion numerator returns a huge value, never
     NaN.
 
@@ -249,12 +282,14 @@ def _max_torsion_jit(curve):
     h = poly_mul(poly_mul(dnum, sigma), rho) - poly_mul(
         num, 2 * poly_mul(dsig, rho) + poly_mul(sigma, drho)
     )
-    cands = _critical_points(h, 64, curve.dtype, batch)
     big = jnp.asarray(jnp.finfo(curve.dtype).max / 4, dtype=curve.dtype)
-    den = _ev(sigma, cands) ** 2 * _ev(rho, cands)
-    val = jnp.abs(_ev(num, cands))
-    vals = jnp.where(den > 0, safe_div(val, den), jnp.where(val > 0, big, 0.0))
-    return _argmax(vals, cands)
+
+    def f(t):
+        den = _ev(sigma, t) ** 2 * _ev(rho, t)
+        val = jnp.abs(_ev(num, t))
+        return jnp.where(den > 0, safe_div(val, den), jnp.where(val > 0, big, 0.0))
+
+    return _maximise(f, h, 64, curve.dtype, batch)
 
 
 # --------------------------------------------------------------------------
@@ -288,9 +323,19 @@ def energy_integrand(preimage: jax.Array, t: jax.Array) -> jax.Array:
 
 
 def energy_fixed(preimage: jax.Array, nodes: int) -> jax.Array:
-    """Bending energy by a plain ``nodes``-point Gauss–Legendre rule: ``(*B)``."""
+    """Bending energy by a plain ``nodes``-point Gauss–Legendre rule: ``(*B)``.
+
+    Planar: ``4 N^2 / sigma^3`` from the power-basis polynomials by Horner's rule
+    (about 10 flops a node), which makes ranking candidates cheap. Spatial:
+    ``rho / sigma^3`` from ``A(t)``, ``A'(t)`` evaluated directly.
+    """
     x, w = _gl(nodes, preimage.dtype)
-    return jnp.sum(energy_integrand(preimage, x) * w, axis=-1)
+    if preimage.shape[-1] == 4:
+        # spatial: direct evaluation (a smaller graph: faster to compile)
+        return jnp.sum(energy_integrand(preimage, x) * w, axis=-1)
+    n, sigma = _planar_polys(preimage)
+    s = _ev(sigma, x)
+    return jnp.sum(safe_div(4 * _ev(n, x) ** 2, s * s * s) * w, axis=-1)
 
 
 _RATIO, _LEVELS, _PANEL_NODES = 0.25, 16, 16

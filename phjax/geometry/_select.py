@@ -19,8 +19,9 @@ from ._curve import PHQuintic, check_curve
 from ._differential import _rotation_index_jit, energy_fixed
 from ._hermite import spatial_preimage_for_angles
 
-#: Gauss–Legendre nodes used to rank candidates (never mis-ranked in SPEC_PH §4.3).
-RANKING_NODES = 64
+#: Gauss–Legendre nodes used to rank candidates: 0 mis-rankings against the
+#: accurate graded rule on 1e5 random pose pairs (24 nodes: 0, 16 nodes: 6).
+RANKING_NODES = 32
 
 
 def select_min_energy(
@@ -34,7 +35,7 @@ def select_min_energy(
     Args:
         curves: candidates with batch shape ``(C, *B)`` (e.g. the four planar
             interpolants from :func:`planar_hermite`).
-        criterion: ``"energy"`` (minimum bending energy, 64-node Gauss–Legendre)
+        criterion: ``"energy"`` (minimum bending energy, 32-node Gauss–Legendre)
             or ``"rotation_index"`` (minimum absolute rotation index, planar).
         return_index: also return the chosen index ``(*B)``.
 
@@ -157,19 +158,33 @@ def _min_energy_single(p0, d0, p1, d1):
     # start from the lowest grid minima of distinct basins, then the lowest points
     score = jnp.where(is_min.reshape(-1), e, e + jnp.max(e) - jnp.min(e) + 1.0)
     _, best = jax.lax.top_k(-score, STARTS)
-    xs, fs = jax.vmap(lambda x: _refine_one(p0, d0, p1, d1, x))(grid[best])
-    x = xs[jnp.argmin(fs)]
-    # Long flat valleys can hold several nearly equal minima: scan the whole
-    # torus line through the best point along the valley (the Hessian's soft
-    # direction) and refine again from the best point of that line.
-    x = _valley_pass(p0, d0, p1, d1, x, jnp.min(fs))
+    refine = jax.vmap(lambda x: _refine_one(p0, d0, p1, d1, x))
+
+    # Two rounds through one traced body (compiles once): refine from the grid
+    # minima; then, since long flat valleys can hold several nearly equal
+    # minima, scan the torus line through the best point along the valley (the
+    # Hessian's soft direction) and refine again from the best point on it.
+    def round_(carry, _):
+        starts, x_best, f_best = carry
+        xs, fs = refine(starts)
+        i = jnp.argmin(fs)
+        better = fs[i] < f_best
+        x_best = jnp.where(better, xs[i], x_best)
+        f_best = jnp.where(better, fs[i], f_best)
+        x_line = _valley_start(p0, d0, p1, d1, x_best)
+        nxt = jnp.broadcast_to(x_line, starts.shape)
+        return (nxt, x_best, f_best), None
+
+    init = (grid[best], grid[best[0]], jnp.asarray(jnp.inf, dtype))
+    (_, x, _), _ = jax.lax.scan(round_, init, None, length=2)
     return jnp.mod(x + np.pi, 2 * np.pi) - np.pi
 
 
 VALLEY_POINTS = 48
 
 
-def _valley_pass(p0, d0, p1, d1, x, fx):
+def _valley_start(p0, d0, p1, d1, x):
+    """Best point on the torus line through ``x`` along the Hessian's soft axis."""
     dtype = x.dtype
     f = lambda z: _energy_at(p0, d0, p1, d1, z, REFINE_NODES)  # noqa: E731
     h = jnp.asarray(1e-3, dtype)
@@ -184,8 +199,7 @@ def _valley_pass(p0, d0, p1, d1, x, fx):
     s = jnp.arange(1, VALLEY_POINTS, dtype=dtype) * (2 * np.pi / VALLEY_POINTS)
     line = x + s[:, None] * direction
     ev = jax.vmap(lambda z: _energy_at(p0, d0, p1, d1, z, GRID_NODES * 2))(line)
-    x2, f2 = _refine_one(p0, d0, p1, d1, line[jnp.argmin(ev)])
-    return jnp.where(f2 < fx, x2, x)
+    return line[jnp.argmin(ev)]
 
 
 @jax.jit

@@ -230,6 +230,137 @@ def _filter(x0, P0, zs, Rs, ms, F, Q, *, shared):
     return out
 
 
+def _unbatched_model(a):
+    """Concrete per-step model (..., T, 6, 6) identical over ``...`` -> (T, 6, 6)."""
+    if not is_concrete(a):
+        return None
+    x = np.asarray(a)
+    if x.ndim <= 3:
+        return x
+    first = x.reshape((-1,) + x.shape[-3:])[0]
+    return first if np.array_equal(x, np.broadcast_to(first, x.shape)) else None
+
+
+def _cv_step_sizes(F):
+    """``Δt`` per step if the concrete ``F`` is ``[[I, Δt I], [0, I]]`` at every step.
+
+    ``F`` (6, 6) -> ``Δt`` (); (..., T, 6, 6), the same over ``...`` -> (T,).
+    Returns ``None`` (use the general kernel) for traced or other transitions.
+    """
+    f = _unbatched_model(F)
+    if f is None:
+        return None
+    h = f[..., 0, 3]
+    want = np.broadcast_to(np.eye(6, dtype=f.dtype), f.shape).copy()
+    want[..., :3, 3:] = h[..., None, None] * np.eye(3, dtype=f.dtype)
+    return h if np.array_equal(f, want) else None
+
+
+_UNROLL = 1  # scan steps per loop iteration (unrolling measured no faster)
+_PP = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # sym6 order
+
+
+def _full3(s):
+    """sym6 tuple -> nested 3x3 list (shared entries)."""
+    xx, xy, xz, yy, yz, zz = s
+    return [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]
+
+
+@functools.partial(jax.jit, static_argnames=("shared",))
+def _filter_cv(x0, P0, zs, Rs, ms, h, Q, *, shared):
+    """CV fast path: ``H = [I 0]``, ``F = [[I, Δt I], [0, I]]``, structure of arrays.
+
+    The state is 6 + 21 fields of shape ``(B,)`` (mean, unique covariance entries:
+    ``Ppp`` sym6, ``Ppv`` 3x3, ``Pvv`` sym6); predict is closed form per block, the
+    Joseph update is written blockwise with ``K = P⁻[:, :3] S⁻¹`` from a 3x3
+    Cholesky. Same equations as :func:`kalman_predict`/:func:`kalman_update`.
+    x0 (B, 6), P0 (B, 6, 6), zs (T, B, 3), Rs (T, B, 3, 3), ms (T, B), h () or (T,),
+    Q (6, 6) or (T, 6, 6).
+    """
+    dt = x0.dtype
+    tiny = float(jnp.finfo(dt).tiny)
+    c2pi = 3.0 * math.log(2.0 * math.pi)
+    x = tuple(x0[:, i] for i in range(6))
+    pp = tuple(P0[:, i, j] for i, j in _PP)
+    pv = tuple(tuple(P0[:, i, 3 + j] for j in range(3)) for i in range(3))
+    vv = tuple(P0[:, 3 + i, 3 + j] for i, j in _PP)
+    zs = jnp.moveaxis(zs, -1, 1)  # (T, 3, B): contiguous rows per step
+    Rs = jnp.stack([Rs[..., i, j] for i, j in _PP], 1)  # (T, 6, B)
+
+    def step(carry, inp):
+        x, pp, pv, vv = carry
+        if shared:
+            z, R, m = inp
+            hk, Qk = h, Q
+        else:
+            z, R, m, hk, Qk = inp
+        # predict: x⁻ = F x, P⁻ = F P Fᵀ + Q (blockwise)
+        xm = tuple(x[i] + hk * x[3 + i] for i in range(3)) + x[3:]
+        h2 = hk * hk
+        ppm = tuple(pp[k] + hk * (pv[i][j] + pv[j][i]) + h2 * vv[k] + Qk[i, j]
+                    for k, (i, j) in enumerate(_PP))
+        pvm = tuple(tuple(pv[i][j] + hk * _full3(vv)[i][j] + Qk[i, 3 + j]
+                          for j in range(3)) for i in range(3))
+        vvm = tuple(vv[k] + Qk[3 + i, 3 + j] for k, (i, j) in enumerate(_PP))
+        # update (masked: R = I, z = H x⁻ -> ν = 0)
+        Rm = tuple(jnp.where(m, R[k], float(i == j)) for k, (i, j) in enumerate(_PP))
+        zm = tuple(jnp.where(m, z[i], xm[i]) for i in range(3))
+        S = tuple(a + b for a, b in zip(ppm, Rm, strict=True))
+        L = la.cholesky(S, tiny)
+        Kt = [_chol_rows_cv(L, col) for col in (
+            [ppm[0], ppm[1], ppm[2]], [ppm[1], ppm[3], ppm[4]], [ppm[2], ppm[4], ppm[5]],
+            [pvm[0][0], pvm[1][0], pvm[2][0]], [pvm[0][1], pvm[1][1], pvm[2][1]],
+            [pvm[0][2], pvm[1][2], pvm[2][2]])]  # Kt[j] = row j of K
+        nu = tuple(zm[i] - xm[i] for i in range(3))
+        xu = tuple(xm[j] + Kt[j][0] * nu[0] + Kt[j][1] * nu[1] + Kt[j][2] * nu[2]
+                   for j in range(6))
+        Kp, Kv = Kt[:3], Kt[3:]
+        Pp, Pv, Rf = _full3(ppm), pvm, _full3(Rm)
+        A = [[float(i == k) - Kp[i][k] for k in range(3)] for i in range(3)]
+        mm = lambda a, b, i, j: a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j]  # noqa: E731
+        mt = lambda a, b, i, j: a[i][0] * b[j][0] + a[i][1] * b[j][1] + a[i][2] * b[j][2]  # noqa: E731
+        X = [[mm(A, Pp, i, j) for j in range(3)] for i in range(3)]
+        Y = [[mm(A, Pv, i, j) for j in range(3)] for i in range(3)]
+        KpR = [[mm(Kp, Rf, i, j) for j in range(3)] for i in range(3)]
+        KvR = [[mm(Kv, Rf, i, j) for j in range(3)] for i in range(3)]
+        Pvt = [[Pv[j][i] for j in range(3)] for i in range(3)]
+        Z = [[Pvt[i][j] - mm(Kv, Pp, i, j) for j in range(3)] for i in range(3)]
+        ppu = tuple(mt(X, A, i, j) + mt(KpR, Kp, i, j) for i, j in _PP)
+        pvu = tuple(tuple(Y[i][j] - mt(X, Kv, i, j) + mt(KpR, Kv, i, j)
+                          for j in range(3)) for i in range(3))
+        vvu = tuple(_full3(vvm)[i][j] - mm(Kv, Pv, i, j) - mt(Z, Kv, i, j)
+                    + mt(KvR, Kv, i, j) for i, j in _PP)
+        y = _forward(L, nu)
+        maha = y[0] ** 2 + y[1] ** 2 + y[2] ** 2
+        ll = jnp.where(m, -0.5 * (maha + la.cho_logdet(L) + c2pi), 0.0)
+        sel = lambda a, b: jnp.where(m, a, b)  # noqa: E731
+        xf = tuple(map(sel, xu, xm))
+        ppf = tuple(map(sel, ppu, ppm))
+        pvf = tuple(tuple(map(sel, a, b)) for a, b in zip(pvu, pvm, strict=True))
+        vvf = tuple(map(sel, vvu, vvm))
+        return (xf, ppf, pvf, vvf), (xf, ppf, pvf, vvf, xm, ppm, pvm, vvm, nu, S, ll)
+
+    inputs = (zs, Rs, ms) if shared else (zs, Rs, ms, h, Q)
+    _, out = lax.scan(step, (x, pp, pv, vv), inputs, unroll=_UNROLL)
+    xf, ppf, pvf, vvf, xm, ppm, pvm, vvm, nu, S, ll = out
+
+    def cov6(pp, pv, vv):  # -> (T, B, 6, 6)
+        P, V = _full3(pp), _full3(vv)
+        rows = [[P[i][j] for j in range(3)] + [pv[i][j] for j in range(3)]
+                for i in range(3)]
+        rows += [[pv[j][i] for j in range(3)] + [V[i][j] for j in range(3)]
+                 for i in range(3)]
+        return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+
+    return (jnp.stack(xf, -1), cov6(ppf, pvf, vvf), jnp.stack(xm, -1),
+            cov6(ppm, pvm, vvm), jnp.stack(nu, -1), la.sym_to_matrix(S), ll)
+
+
+def _chol_rows_cv(L, b):
+    """Solve ``L Lᵀ y = b`` (3-vector of fields) with reciprocal pivots."""
+    return la.cho_solve(L, tuple(b))
+
+
 def kalman_filter(x0, P0, measurements, measurement_covs, *, transition, process_cov,
                   mask=None) -> KalmanFilterResult:
     """Run the CV Kalman filter over time with ``lax.scan`` (SPEC §3.3-§3.4).
@@ -293,7 +424,23 @@ def kalman_filter(x0, P0, measurements, measurement_covs, *, transition, process
                         (6, 6))
         Q = _time_major(Q if Q.ndim > 2 else jnp.broadcast_to(Q, (T, 6, 6)), T, batch,
                         (6, 6))
-    out = _filter(x0, P0, zs, Rs, ms, F, Q, shared=shared)
+    h = _cv_step_sizes(transition)
+    Q_cv = None if h is None else _unbatched_model(process_cov)
+    if Q_cv is not None:
+        Q = jnp.asarray(Q_cv, dt)
+        # CV fast path: structure-of-arrays kernel over a flat batch
+        size = math.prod(batch)
+        both_shared = h.ndim == 0 and Q.ndim == 2
+        hh = jnp.asarray(h, dt) if both_shared else jnp.broadcast_to(
+            jnp.asarray(h, dt), (T,))
+        QQ = Q if both_shared else jnp.broadcast_to(Q, (T, 6, 6))
+        fl = lambda a, core: a.reshape((T, size) + core)  # noqa: E731
+        out = _filter_cv(x0.reshape((size, 6)), P0.reshape((size, 6, 6)),
+                         fl(zs, (3,)), fl(Rs, (3, 3)), fl(ms, ()), hh, QQ,
+                         shared=both_shared)
+        out = tuple(a.reshape((T,) + batch + a.shape[2:]) for a in out)
+    else:
+        out = _filter(x0, P0, zs, Rs, ms, F, Q, shared=shared)
     xf, Pf, xp, Pp, nu, S, ll = out
     tv = lambda a, k: jnp.moveaxis(a, 0, -1 - k)  # noqa: E731
     lls = tv(ll, 0)

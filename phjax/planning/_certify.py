@@ -1,0 +1,261 @@
+"""Certification of planned chains: exact bounds, dense checks with Lipschitz gaps.
+
+:func:`certify` is standalone: it takes any curves (one swarm, ``(A, K)`` with a
+segment mask) and a :class:`SwarmProblem`, so it also certifies a single vehicle
+replanned from an arbitrary current pose (a one-agent problem whose ``start`` is
+that pose; separation is then vacuous).
+
+What is certified, per active vehicle ``i`` and segment ``k``:
+
+* **curvature / torsion**: the exact maxima ``max_t |κ|`` and ``max_t |τ|`` of each
+  segment (:func:`phjax.max_curvature`, :func:`phjax.max_torsion`, polynomial
+  roots), margin ``bound - max``.
+* **clearance**: signed distance to every obstacle surface on ``M`` (>= 2000)
+  parameter samples per segment. The distance is 1-Lipschitz in space and the
+  curve moves at parametric speed at most ``σmax = max_j |5 (P_{j+1} - P_j)|``
+  (hodograph convex hull), so between two samples ``h`` apart the distance is at
+  least ``(d_a + d_b)/2 - σmax h / 2``: the certified lower bound. Margin = bound
+  minus ``Rs_i``.
+* **separation**: positions at shared times (exact arc-length inversion; a vehicle
+  that has arrived stays at its goal) on ``M K`` time samples up to the last
+  arrival. The distance of two vehicles is ``(V_i + V_j)``-Lipschitz in time, so
+  the same midpoint bound holds; margin = bound minus ``Rs_i + Rs_j``.
+* **equal length** (simultaneous arrival): margin ``-max_i |L_i - V_i T*|`` with
+  ``T*`` the latest arrival time; for equal speeds ``-(max L - min L)``. It holds
+  when ``>= -length_tolerance``.
+
+``feasible`` is True iff every margin is ``>= 0`` (equal length: within the
+tolerance, only when the problem asks for it) and every value is finite. A bound
+is never silently violated: a NaN anywhere makes the result infeasible.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from .._numerics import safe_norm
+from ._costs import (
+    chain_lengths,
+    clearance_distances,
+    equal_length_residual,
+    positions_at_times,
+)
+from ._problem import SwarmProblem
+
+__all__ = ["Certificate", "certify"]
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=[
+        "segment_max_curvature",
+        "segment_max_torsion",
+        "segment_length",
+        "length",
+        "min_clearance",
+        "clearance_margin",
+        "pair_min_distance",
+        "pair_margin",
+        "flight_time",
+        "arrival_residual",
+        "curvature_margin",
+        "torsion_margin",
+        "margins",
+        "feasible",
+    ],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class Certificate:
+    """Certified facts about one swarm's chains (add leading axes for batches).
+
+    Attributes:
+        segment_max_curvature: ``(A, K)`` exact max ``|κ|`` (0 when masked).
+        segment_max_torsion: ``(A, K)`` exact max ``|τ|`` (0 in 2D / masked).
+        segment_length: ``(A, K)``; length: ``(A,)`` exact.
+        min_clearance: ``(A,)`` smallest sampled distance to an obstacle surface
+            (``+inf`` without obstacles).
+        clearance_margin: ``(A,)`` certified lower bound of that distance minus Rs.
+        pair_min_distance: ``(A, A)`` smallest sampled inter-vehicle distance
+            (``+inf`` on the diagonal / masked).
+        pair_margin: ``(A, A)`` certified lower bound minus ``Rs_i + Rs_j``.
+        flight_time: ``(A,)`` ``L_i / V_i``.
+        arrival_residual: ``(A,)`` ``L_i - V_i max_j(L_j/V_j)`` (<= 0).
+        curvature_margin: ``(A,)``; torsion_margin: ``(A,)`` bound minus max.
+        margins: ``(5,)`` swarm margins in the order of :data:`MARGIN_NAMES`.
+        feasible: ``()`` bool.
+    """
+
+    segment_max_curvature: jax.Array
+    segment_max_torsion: jax.Array
+    segment_length: jax.Array
+    length: jax.Array
+    min_clearance: jax.Array
+    clearance_margin: jax.Array
+    pair_min_distance: jax.Array
+    pair_margin: jax.Array
+    flight_time: jax.Array
+    arrival_residual: jax.Array
+    curvature_margin: jax.Array
+    torsion_margin: jax.Array
+    margins: jax.Array
+    feasible: jax.Array
+
+
+#: Order of :attr:`Certificate.margins`.
+MARGIN_NAMES = ("curvature", "torsion", "clearance", "separation", "equal_length")
+
+
+def _pair_bound(f: jax.Array, lip: jax.Array, h: jax.Array) -> jax.Array:
+    """Lower bound of a ``lip``-Lipschitz function sampled ``h`` apart on the last
+    axis: ``min_j (f_j + f_{j+1})/2 - lip h / 2``."""
+    mid = 0.5 * (f[..., 1:] + f[..., :-1])
+    return jnp.min(mid, axis=-1) - 0.5 * lip * h
+
+
+def _separation_scan(curves, seg_mask, problem, t_end, num_times, chunk):
+    """Sampled min distance and certified lower bound per pair, ``(A, A)`` each,
+    over ``num_times`` times in ``[0, t_end]``, ``chunk`` at a time (memory)."""
+    a = problem.agent_mask
+    n = a.shape[0]
+    dtype = curves.dtype
+    pair = a[:, None] & a[None, :] & ~jnp.eye(n, dtype=bool)
+    num_chunks = -(-(num_times - 1) // chunk)
+    h = t_end / (num_chunks * chunk)
+    lip = problem.speed[:, None] + problem.speed[None, :]
+
+    def body(carry, j):
+        dmin, bound = carry
+        k = j * chunk + jnp.arange(chunk + 1, dtype=dtype)
+        times = k * h
+        pos = positions_at_times(curves, seg_mask, problem.speed, times)
+        dist = safe_norm(pos[:, None] - pos[None, :])  # (A, A, C + 1)
+        dist = jnp.where(pair[..., None], dist, jnp.inf)
+        dmin = jnp.minimum(dmin, jnp.min(dist, -1))
+        bound = jnp.minimum(bound, _pair_bound(dist, lip, h))
+        return (dmin, bound), None
+
+    init = (jnp.full((n, n), jnp.inf, dtype), jnp.full((n, n), jnp.inf, dtype))
+    (dmin, bound), _ = jax.lax.scan(body, init, jnp.arange(num_chunks))
+    return dmin, bound
+
+
+def certify(
+    curves,
+    seg_mask: jax.Array,
+    problem: SwarmProblem,
+    *,
+    num_samples: int = 2000,
+    length_tolerance: jax.Array | float = 1e-6,
+    enclose_boxes: bool = False,
+    time_chunk: int = 250,
+) -> Certificate:
+    """Certify one swarm's chains against every constraint of ``problem``.
+
+    Args:
+        curves: :class:`phjax.PHQuintic` of batch shape ``(A, K)``.
+        seg_mask: ``(A, K)`` bool, active segments (each active agent needs at
+            least one; segments are used in order).
+        problem: unbatched :class:`SwarmProblem` with ``A`` agents.
+        num_samples: static, parameter samples per segment (>= 2000 for the
+            certificate; the time grid has ``num_samples K`` samples).
+        length_tolerance: absolute tolerance [m] of the equal-length condition.
+        enclose_boxes: check boxes as their enclosing balls (the thesis' option).
+        time_chunk: static, time samples per scan step (memory only).
+
+    Returns:
+        :class:`Certificate`. Jit- and vmap-able (``vmap`` over swarms).
+    """
+    from .. import max_curvature, max_torsion
+
+    if num_samples < 2:
+        raise ValueError(f"`num_samples` must be >= 2, got {num_samples}")
+    dtype = curves.dtype
+    agent = problem.agent_mask
+    active = seg_mask & agent[:, None]
+    n_seg = seg_mask.shape[-1]
+
+    kmax = jnp.where(active, max_curvature(curves), 0.0)
+    if curves.dim == 3:
+        tmax = jnp.where(active, max_torsion(curves), 0.0)
+    else:
+        tmax = jnp.zeros_like(kmax)
+    seg_len, length = chain_lengths(curves, active)
+    curv_margin = jnp.where(
+        agent, problem.max_curvature - jnp.max(kmax, axis=-1), jnp.inf
+    )
+    if curves.dim == 3:
+        tors_margin = jnp.where(
+            agent, problem.max_torsion - jnp.max(tmax, axis=-1), jnp.inf
+        )
+    else:
+        tors_margin = jnp.where(agent, problem.max_torsion, jnp.inf)
+
+    # clearance on a dense parameter grid + Lipschitz gap
+    t = jnp.linspace(0.0, 1.0, num_samples, dtype=dtype)
+    h = 1.0 / (num_samples - 1)
+    clr = clearance_distances(curves, active, problem, t, enclose_boxes=enclose_boxes)
+    rs = problem.safety_radius
+    cp = curves.control_points
+    sigma_max = jnp.max(safe_norm(5.0 * (cp[..., 1:, :] - cp[..., :-1, :])), -1)
+    seg_bound = _pair_bound(clr, sigma_max, h)  # (A, K); inf when masked
+    clear_margin = jnp.min(jnp.where(active, seg_bound, jnp.inf), axis=-1)
+    min_clear = jnp.min(jnp.where(active[..., None], clr, jnp.inf), axis=(-1, -2))
+    min_clear = min_clear + rs
+
+    # separation on a dense time grid + Lipschitz gap
+    speed = problem.speed
+    flight = jnp.where(agent, length / speed, 0.0)
+    t_end = jnp.maximum(jnp.max(flight), jnp.finfo(dtype).tiny)
+    dmin, dbound = _separation_scan(
+        curves, active, problem, t_end, num_samples * n_seg, time_chunk
+    )
+    required = rs[:, None] + rs[None, :]
+    pair_margin = dbound - required
+
+    resid = equal_length_residual(length, speed, agent)
+    eq_margin = -jnp.max(jnp.abs(resid))
+
+    margins = jnp.stack(
+        [
+            jnp.min(curv_margin),
+            jnp.min(tors_margin),
+            jnp.min(clear_margin),
+            jnp.min(pair_margin),
+            eq_margin,
+        ]
+    ).astype(dtype)
+    finite = jnp.all(jnp.isfinite(cp) | ~active[..., None, None])
+    finite &= jnp.all(jnp.isfinite(jnp.where(active, kmax + tmax + seg_len, 0.0)))
+    ok_nan = ~jnp.any(jnp.isnan(margins))
+    tol = jnp.asarray(length_tolerance, dtype=dtype)
+    eq_ok = (~problem.equal_length) | (eq_margin >= -tol)
+    feasible = (
+        finite
+        & ok_nan
+        & (margins[0] >= 0)
+        & (margins[1] >= 0)
+        & (margins[2] >= 0)
+        & (margins[3] >= 0)
+        & eq_ok
+    )
+    return Certificate(
+        segment_max_curvature=kmax,
+        segment_max_torsion=tmax,
+        segment_length=seg_len,
+        length=length,
+        min_clearance=min_clear,
+        clearance_margin=clear_margin,
+        pair_min_distance=dmin,
+        pair_margin=pair_margin,
+        flight_time=flight,
+        arrival_residual=resid,
+        curvature_margin=curv_margin,
+        torsion_margin=tors_margin,
+        margins=margins,
+        feasible=feasible,
+    )

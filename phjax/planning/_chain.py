@@ -1,0 +1,298 @@
+"""C¹ chains of PH quintics through intermediate poses (fixed capacity + mask).
+
+A vehicle's path is a chain of at most ``K`` PH quintic segments (``K`` static).
+It uses ``n <= K`` of them (``n`` data, per vehicle): nodes ``0..n`` are the start
+pose, ``n - 1`` intermediate poses and the goal pose; segment ``k`` is the Hermite
+interpolant from node ``k`` to node ``k + 1``, so the chain is C¹ in the chained
+parameter (end derivative of segment ``k`` = start derivative of segment
+``k + 1``, the same vector).
+
+Node derivative vectors are ``d_j = L0 exp(g_j) u_j`` with ``u_j`` a unit
+direction (heading, climb for intermediate nodes; the poses' directions at the
+ends) and ``L0 = |goal - start| / n`` the magnitude unit (the chord of one
+segment for a straight split), so ``g = 0`` is "one chord per segment".
+
+Inactive segments ``k >= n`` are dummies: straight unit-speed segments of length
+``L0`` leaving the goal along the goal direction (finite values and gradients);
+every cost and check masks them with :func:`segment_mask`.
+
+Axis names: ``segment`` (K), ``dim``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from .._numerics import safe_norm, safe_normalize
+
+__all__ = [
+    "ChainParams",
+    "build_chain",
+    "chain_params_from_curve",
+    "direction_of_angles",
+    "angles_of_direction",
+    "segment_mask",
+    "segment_endpoints",
+]
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=[
+        "log_gains",
+        "node_position",
+        "node_angles",
+        "node_log_magnitude",
+        "free_angles",
+    ],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class ChainParams:
+    """Continuous decision variables of one vehicle's chain (add leading axes to batch).
+
+    Attributes:
+        log_gains: ``(2,)`` log end-derivative magnitudes at start and goal, in
+            units of ``L0``.
+        node_position: ``(K - 1, dim)`` intermediate positions.
+        node_angles: ``(K - 1, dim - 1)`` heading (and climb) of the intermediate
+            tangents [rad]: heading from +x in xy, climb above the xy plane.
+        node_log_magnitude: ``(K - 1,)`` log derivative magnitudes at the
+            intermediate nodes (units of ``L0``).
+        free_angles: ``(K, 2)`` spatial free angles ``(Δ1, Δ2)`` per segment
+            (unused in 2D).
+    """
+
+    log_gains: jax.Array
+    node_position: jax.Array
+    node_angles: jax.Array
+    node_log_magnitude: jax.Array
+    free_angles: jax.Array
+
+    @property
+    def max_segments(self) -> int:
+        return self.free_angles.shape[-2]
+
+
+def direction_of_angles(angles: jax.Array) -> jax.Array:
+    """Unit vectors from ``(..., 1)`` heading or ``(..., 2)`` (heading, climb)."""
+    h = angles[..., 0]
+    if angles.shape[-1] == 1:
+        return jnp.stack([jnp.cos(h), jnp.sin(h)], axis=-1)
+    c = angles[..., 1]
+    return jnp.stack(
+        [jnp.cos(c) * jnp.cos(h), jnp.cos(c) * jnp.sin(h), jnp.sin(c)], axis=-1
+    )
+
+
+def angles_of_direction(u: jax.Array) -> jax.Array:
+    """Inverse of :func:`direction_of_angles`: ``(..., dim)`` -> ``(..., dim - 1)``."""
+    h = jnp.arctan2(u[..., 1], u[..., 0])
+    if u.shape[-1] == 2:
+        return h[..., None]
+    c = jnp.arctan2(u[..., 2], safe_norm(u[..., :2]))
+    return jnp.stack([h, c], axis=-1)
+
+
+def segment_mask(num_segments: jax.Array, max_segments: int) -> jax.Array:
+    """``(..., K)`` bool: segment ``k`` is active iff ``k < num_segments``."""
+    return jnp.arange(max_segments) < jnp.asarray(num_segments)[..., None]
+
+
+def magnitude_unit(start, goal, num_segments) -> jax.Array:
+    """``L0 = |goal - start| / n``, ``(...)``."""
+    n = jnp.asarray(num_segments).astype(start.dtype)
+    return safe_norm(goal - start) / jnp.maximum(n, 1.0)
+
+
+def segment_endpoints(
+    params: ChainParams,
+    start: jax.Array,
+    start_direction: jax.Array,
+    goal: jax.Array,
+    goal_direction: jax.Array,
+    num_segments: jax.Array,
+):
+    """Hermite data of every segment of one vehicle's chain.
+
+    Args:
+        params: unbatched :class:`ChainParams` with capacity ``K``.
+        start, start_direction, goal, goal_direction: ``(dim,)`` (unit directions).
+        num_segments: ``()`` int in ``[1, K]``.
+
+    Returns:
+        ``(p0, d0, p1, d1)``, each ``(K, dim)``.
+    """
+    k_max = params.max_segments
+    dtype = start.dtype
+    n = jnp.asarray(num_segments)
+    unit = jax.lax.stop_gradient(magnitude_unit(start, goal, n))
+    j = jnp.arange(k_max + 1)  # node index
+    inner_pos = jnp.concatenate([start[None], params.node_position, goal[None]], 0)
+    inner_dir = jnp.concatenate(
+        [
+            start_direction[None],
+            direction_of_angles(params.node_angles),
+            goal_direction[None],
+        ],
+        0,
+    )
+    inner_mag = jnp.concatenate(
+        [
+            params.log_gains[:1],
+            params.node_log_magnitude,
+            params.log_gains[1:],
+        ],
+        0,
+    )
+    # node j < n: inner node j (row j of the arrays above, the goal row is K);
+    # node j == n: the goal; node j > n: dummy straight continuation.
+    idx = jnp.minimum(j, k_max)
+    is_goal = j == n
+    after = j > n
+    dummy_pos = goal + ((j - n).astype(dtype) * unit)[:, None] * goal_direction
+    pos = jnp.where(is_goal[:, None], goal, inner_pos[idx])
+    pos = jnp.where(after[:, None], dummy_pos, pos)
+    direc = jnp.where((is_goal | after)[:, None], goal_direction, inner_dir[idx])
+    logm = jnp.where(is_goal, params.log_gains[1], inner_mag[idx])
+    logm = jnp.where(after, 0.0, logm)
+    # the goal's end derivative belongs to segment n - 1 only; a dummy segment
+    # starts at the goal with unit magnitude (straight, unit speed in L0).
+    mag_end = unit * jnp.exp(logm)
+    mag_start = jnp.where(is_goal | after, unit, mag_end)
+    d_start = mag_start[:, None] * direc
+    d_end = mag_end[:, None] * direc
+    return pos[:-1], d_start[:-1], pos[1:], d_end[1:]
+
+
+def build_chain(
+    params: ChainParams,
+    start: jax.Array,
+    start_direction: jax.Array,
+    goal: jax.Array,
+    goal_direction: jax.Array,
+    num_segments: jax.Array,
+    branch: jax.Array | None = None,
+):
+    """The chain's PH quintic segments for one vehicle.
+
+    Planar segments are one of the four Hermite interpolants: ``branch`` (``(K,)``
+    int in 0..3, canonical order of :func:`phjax.planar_hermite`) or, when
+    ``None``, the minimum-bending-energy one per segment (32-node energy; the
+    selection carries no gradient). Spatial segments use ``params.free_angles``.
+
+    Args:
+        params: unbatched :class:`ChainParams`.
+        start, start_direction, goal, goal_direction: ``(dim,)``.
+        num_segments: ``()`` int.
+        branch: optional ``(K,)`` int (planar only).
+
+    Returns:
+        ``(curves, branch)``: a :class:`phjax.PHQuintic` of batch shape ``(K,)``
+        and the planar branch used (``(K,)`` int; zeros in 3D).
+    """
+    from .. import PHQuintic, spatial_hermite
+
+    p0, d0, p1, d1 = segment_endpoints(
+        params, start, start_direction, goal, goal_direction, num_segments
+    )
+    k_max = params.max_segments
+    if start.shape[-1] == 2:
+        if branch is None:
+            branch = min_energy_branch(
+                *(jax.lax.stop_gradient(x) for x in (p0, d0, p1, d1))
+            )
+        s2 = jnp.where(branch < 2, 1.0, -1.0).astype(p0.dtype)
+        s1 = jnp.where(branch % 2 == 0, 1.0, -1.0).astype(p0.dtype)
+        pre = planar_preimage(p0, d0, p1, d1, s1, s2)
+        return PHQuintic.from_preimage(p0, pre), branch
+    ang = params.free_angles
+    curves = spatial_hermite(p0, d0, p1, d1, angles=(ang[:, 0], ang[:, 1]))
+    return curves, jnp.zeros((k_max,), dtype=jnp.int32)
+
+
+def planar_preimage(p0, d0, p1, d1, s1, s2) -> jax.Array:
+    """Preimage ``(*B, 3, 2)`` of the planar Hermite interpolant with root signs
+    ``s1`` (on the square root in ``w1``) and ``s2`` (on ``w2``), SPEC_PH §4.2;
+    branch ``b`` of :func:`phjax.planar_hermite` has ``s2 = +1`` for ``b < 2`` and
+    ``s1 = +1`` for even ``b``. One candidate only (a small graph to differentiate).
+    """
+    from ..geometry._curve import _cmul
+    from ..geometry._hermite import csqrt
+
+    w0 = csqrt(d0)
+    w2 = s2[..., None] * csqrt(d1)
+    c = 120 * (p1 - p0) - 15 * (d0 + d1) + 10 * _cmul(w0, w2)
+    w1 = -0.75 * (w0 + w2) + 0.25 * s1[..., None] * csqrt(c)
+    w0, w1, w2 = jnp.broadcast_arrays(w0, w1, w2)
+    return jnp.stack([w0, w1, w2], axis=-2)
+
+
+def min_energy_branch(p0, d0, p1, d1, nodes: int = 24) -> jax.Array:
+    """Index (0..3, order of :func:`phjax.planar_hermite`) of the minimum-energy
+    planar interpolant, ``(*B)`` int (fixed Gauss–Legendre energy; no gradient)."""
+    from .. import PHQuintic
+    from ._costs import bending_energy_fixed
+
+    b = jnp.arange(4)
+    shape = (4,) + (1,) * (p0.ndim - 1)
+    s2 = jnp.where(b < 2, 1.0, -1.0).astype(p0.dtype).reshape(shape)
+    s1 = jnp.where(b % 2 == 0, 1.0, -1.0).astype(p0.dtype).reshape(shape)
+    pre = planar_preimage(p0[None], d0[None], p1[None], d1[None], s1, s2)
+    e = bending_energy_fixed(PHQuintic.from_preimage(p0[None], pre), nodes)
+    e = jnp.where(jnp.isfinite(e), e, jnp.inf)
+    return jnp.argmin(e, axis=0).astype(jnp.int32)
+
+
+def chain_params_from_curve(
+    curve,
+    start: jax.Array,
+    goal: jax.Array,
+    log_gains: jax.Array,
+    num_segments: jax.Array,
+    max_segments: int,
+    offset: jax.Array | None = None,
+) -> ChainParams:
+    """Initial chain parameters that split one segment ``curve`` at ``t = j/n``.
+
+    The intermediate nodes are the curve's points and unit tangents at
+    ``t = j / n`` (``j = 1..n-1``) and magnitudes ``|r'(t)| / n`` (the derivative
+    of the sub-curve in its own parameter), so the chain starts close to the
+    single-segment path. Nodes ``j >= n`` are filled in the same way (unused).
+
+    Args:
+        curve: unbatched :class:`phjax.PHQuintic` (one segment).
+        start, goal: ``(dim,)``.
+        log_gains: ``(2,)`` the single segment's log gains in chord units.
+        num_segments: ``()`` int ``n``.
+        max_segments: static ``K``.
+        offset: optional ``(K - 1, dim)`` displacement added to the node
+            positions (restart diversity).
+
+    Returns:
+        :class:`ChainParams` with capacity ``K`` (free angles zero).
+    """
+    from .. import evaluate
+
+    dtype = start.dtype
+    n = jnp.maximum(jnp.asarray(num_segments), 1).astype(dtype)
+    j = jnp.arange(1, max_segments, dtype=dtype)
+    t = jnp.clip(j / n, 0.0, 1.0)
+    pts = evaluate(curve, t)
+    der = evaluate(curve, t, derivative=1)
+    chord = safe_norm(goal - start)
+    unit = chord / n
+    mag = safe_norm(der) / n
+    if offset is not None:
+        pts = pts + offset
+    return ChainParams(
+        log_gains=jnp.asarray(log_gains, dtype=dtype),
+        node_position=pts,
+        node_angles=angles_of_direction(safe_normalize(der)),
+        node_log_magnitude=jnp.log(jnp.maximum(mag / unit, 1e-3)),
+        free_angles=jnp.zeros((max_segments, 2), dtype=dtype),
+    )

@@ -1,0 +1,232 @@
+"""Planner costs and chains against independent formulas and closed forms."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import phjax
+from phjax.planning import SwarmProblem
+from phjax.planning._chain import ChainParams, build_chain, segment_mask
+from phjax.planning._costs import (
+    bending_energy_fixed,
+    chain_lengths,
+    clearance_distances,
+    curvature_excess,
+    equal_length_residual,
+    positions_at_times,
+    sampled_curvature,
+    sampled_geometry,
+    sampled_torsion,
+    separation_distances,
+)
+
+
+def _problem(start, goal, sdir, gdir, *, speed=None, rs=None, obstacles=None):
+    a, dim = np.shape(start)
+    speed = np.full(a, 2.0) if speed is None else np.asarray(speed, float)
+    rs = np.full(a, 1.0) if rs is None else np.asarray(rs, float)
+    if obstacles is None:
+        obstacles = dict(kind=[0], center=[[0.0] * dim], radius=[0.0], mask=[False])
+    c = np.asarray(obstacles["center"], float)
+    r = np.asarray(obstacles["radius"], float)
+    return SwarmProblem(
+        start=jnp.asarray(start, float),
+        goal=jnp.asarray(goal, float),
+        start_direction=jnp.asarray(sdir, float),
+        goal_direction=jnp.asarray(gdir, float),
+        max_curvature=jnp.full(a, 1 / 3),
+        max_torsion=jnp.full(a, 1 / 3),
+        safety_radius=jnp.asarray(rs),
+        speed=jnp.asarray(speed),
+        agent_mask=jnp.ones(a, bool),
+        obstacle_kind=jnp.asarray(obstacles["kind"], jnp.int32),
+        obstacle_center=jnp.asarray(c),
+        obstacle_radius=jnp.asarray(r),
+        obstacle_lo=jnp.asarray(c - r[:, None]),
+        obstacle_hi=jnp.asarray(c + r[:, None]),
+        obstacle_mask=jnp.asarray(obstacles["mask"], bool),
+        equal_length=jnp.asarray(True),
+    )
+
+
+def _straight_chains(prob, k_max, n_seg):
+    """Straight chains along +x split at equal thirds: uniform speed segments."""
+    a, dim = prob.start.shape
+
+    def one(start, goal, n):
+        nf = n.astype(float)
+        j = jnp.arange(1, k_max, dtype=float)
+        pos = start + (goal - start) * (j / nf)[:, None]
+        p = ChainParams(
+            log_gains=jnp.zeros(2),
+            node_position=pos,
+            node_angles=jnp.zeros((k_max - 1, dim - 1)),
+            node_log_magnitude=jnp.zeros(k_max - 1),
+            free_angles=jnp.zeros((k_max, 2)),
+        )
+        d = jnp.zeros(dim).at[0].set(1.0)
+        return build_chain(p, start, d, goal, d, n)[0]
+
+    return jax.vmap(one)(prob.start, prob.goal, n_seg)
+
+
+def test_positions_follow_arc_length_and_wait_at_goal():
+    prob = _problem(
+        [[0.0, 0.0], [0.0, 3.0]],
+        [[10.0, 0.0], [6.0, 3.0]],
+        [[1.0, 0.0]] * 2,
+        [[1.0, 0.0]] * 2,
+    )
+    n = jnp.array([3, 2])
+    curves = _straight_chains(prob, 3, n)
+    mask = segment_mask(n, 3)
+    times = jnp.linspace(0.0, 6.0, 25)
+    pos = positions_at_times(curves, mask, prob.speed, times)
+    want0 = np.minimum(2.0 * np.asarray(times), 10.0)
+    want1 = np.minimum(2.0 * np.asarray(times), 6.0)
+    np.testing.assert_allclose(pos[0, :, 0], want0, atol=1e-10)
+    np.testing.assert_allclose(pos[1, :, 0], want1, atol=1e-10)  # waits at goal
+    np.testing.assert_allclose(pos[:, :, 1], [[0.0] * 25, [3.0] * 25], atol=1e-10)
+    dist, req = separation_distances(curves, mask, prob, times)
+    d01 = np.hypot(want0 - want1, 3.0)
+    np.testing.assert_allclose(dist[0, 1], d01, atol=1e-10)
+    assert np.isinf(dist[0, 0]).all()
+    np.testing.assert_allclose(req, 2.0)
+    _, total = chain_lengths(curves, mask)
+    np.testing.assert_allclose(total, [10.0, 6.0], rtol=1e-12)
+    r = equal_length_residual(total, prob.speed, prob.agent_mask)
+    np.testing.assert_allclose(r, [0.0, -4.0], atol=1e-12)
+
+
+def test_position_gradients_finite():
+    prob = _problem(
+        [[0.0, 0.0], [0.0, 3.0]],
+        [[10.0, 0.0], [6.0, 3.0]],
+        [[1.0, 0.0]] * 2,
+        [[1.0, 0.0]] * 2,
+    )
+
+    def f(goal):
+        p = dataclasses_replace(prob, goal=goal)
+        n = jnp.array([2, 1])
+        c = _straight_chains(p, 2, n)
+        pos = positions_at_times(c, segment_mask(n, 2), p.speed, jnp.linspace(0, 6, 9))
+        return jnp.sum(pos**2)
+
+    g = jax.grad(f)(prob.goal)
+    assert np.all(np.isfinite(g)) and np.any(g != 0)
+
+
+def dataclasses_replace(x, **kw):
+    import dataclasses
+
+    return dataclasses.replace(x, **kw)
+
+
+def _planar_curve():
+    c = phjax.planar_hermite(
+        jnp.array([0.0, 0.0]),
+        jnp.array([8.0, 6.0]),
+        jnp.array([10.0, 2.0]),
+        jnp.array([6.0, -8.0]),
+    )
+    return phjax.select_min_energy(c)
+
+
+def _spatial_curve():
+    return phjax.spatial_hermite(
+        jnp.array([0.0, 0.0, 0.0]),
+        jnp.array([0.9, -5.0, 2.0]) * 3,
+        jnp.array([51.0, 18.0, 50.0]),
+        jnp.array([3.0, -9.0, -18.0]) * 3,
+        angles=(0.3, -0.2),
+    )
+
+
+def test_sampled_curvature_torsion_match_engine():
+    t = jnp.linspace(0.0, 1.0, 101)
+    c2 = _planar_curve()
+    np.testing.assert_allclose(
+        sampled_curvature(c2, t), np.abs(phjax.curvature(c2, t)), rtol=1e-10
+    )
+    c3 = _spatial_curve()
+    np.testing.assert_allclose(
+        sampled_curvature(c3, t), phjax.curvature(c3, t), rtol=1e-9
+    )
+    np.testing.assert_allclose(
+        sampled_torsion(c3, t), phjax.torsion(c3, t), rtol=1e-8, atol=1e-12
+    )
+    pts, kap, tau, dens = sampled_geometry(c3, t)
+    np.testing.assert_allclose(pts, phjax.evaluate(c3, t), atol=1e-12)
+    np.testing.assert_allclose(kap, phjax.curvature(c3, t), rtol=1e-9)
+
+
+@pytest.mark.parametrize("which", ["planar", "spatial"])
+def test_fixed_energy_matches_accurate_engine_energy(which):
+    c = _planar_curve() if which == "planar" else _spatial_curve()
+    np.testing.assert_allclose(
+        bending_energy_fixed(c, 64), phjax.bending_energy(c), rtol=1e-8
+    )
+
+
+def test_curvature_excess_zero_iff_bound_holds():
+    c = _planar_curve()
+    curves = jax.tree_util.tree_map(lambda x: x[None, None], c)  # (A=1, K=1)
+    mask = jnp.ones((1, 1), bool)
+    t = jnp.linspace(0.0, 1.0, 2001)
+    kmax = float(phjax.max_curvature(c))
+    assert float(curvature_excess(curves, mask, jnp.array([kmax * 1.001]), t)[0]) == 0
+    assert float(curvature_excess(curves, mask, jnp.array([kmax * 0.9]), t)[0]) > 0
+
+
+def test_clearance_of_straight_path_past_a_ball():
+    prob = _problem(
+        [[0.0, 0.0]],
+        [[10.0, 0.0]],
+        [[1.0, 0.0]],
+        [[1.0, 0.0]],
+        obstacles=dict(kind=[0], center=[[5.0, 3.0]], radius=[1.5], mask=[True]),
+    )
+    n = jnp.array([1])
+    curves = _straight_chains(prob, 1, n)
+    clr = clearance_distances(curves, segment_mask(n, 1), prob, jnp.linspace(0, 1, 101))
+    np.testing.assert_allclose(jnp.min(clr), 3.0 - 1.5 - 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_chain_is_c1_through_intermediate_poses(dim):
+    rng = np.random.default_rng(dim)
+    start, goal = np.zeros(dim), np.full(dim, 20.0)
+    sdir = np.eye(dim)[0]
+    gdir = np.eye(dim)[1]
+    p = ChainParams(
+        log_gains=jnp.asarray(rng.normal(0, 0.2, 2)),
+        node_position=jnp.asarray(
+            [np.full(dim, 7.0), np.full(dim, 13.0)] + rng.normal(0, 1, (2, dim))
+        ),
+        node_angles=jnp.asarray(rng.normal(0, 0.5, (2, dim - 1))),
+        node_log_magnitude=jnp.asarray(rng.normal(0, 0.2, 2)),
+        free_angles=jnp.asarray(rng.normal(0, 1, (3, 2))),
+    )
+    for n in (1, 2, 3):
+        curves, _ = build_chain(
+            p,
+            jnp.asarray(start),
+            jnp.asarray(sdir),
+            jnp.asarray(goal),
+            jnp.asarray(gdir),
+            jnp.asarray(n),
+        )
+        ends = phjax.evaluate(curves, jnp.array([0.0, 1.0]))  # (K, 2, dim)
+        der = phjax.evaluate(curves, jnp.array([0.0, 1.0]), derivative=1)
+        assert np.all(np.isfinite(curves.control_points))
+        np.testing.assert_allclose(ends[0, 0], start, atol=1e-12)
+        np.testing.assert_allclose(ends[n - 1, 1], goal, atol=1e-10)
+        for k in range(n - 1):
+            np.testing.assert_allclose(ends[k, 1], ends[k + 1, 0], atol=1e-10)
+            np.testing.assert_allclose(der[k, 1], der[k + 1, 0], atol=1e-9)
+        u0 = der[0, 0] / np.linalg.norm(der[0, 0])
+        u1 = der[n - 1, 1] / np.linalg.norm(der[n - 1, 1])
+        np.testing.assert_allclose(u0, sdir, atol=1e-12)
+        np.testing.assert_allclose(u1, gdir, atol=1e-10)

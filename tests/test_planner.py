@@ -1,0 +1,251 @@
+"""Swarm planner: certification, independent dense checks, invariance, failures."""
+
+import dataclasses
+import json
+from math import comb
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from phjax.planning import (
+    Obstacle,
+    PlanConfig,
+    Pose,
+    Scenario,
+    Vehicle,
+    certify,
+    plan_swarm,
+    save_result,
+)
+from phjax.planning._scenario import ScenarioOptions
+
+CFG = PlanConfig(num_steps=300, num_restarts=2, max_segments=1)
+CONTRACT = {
+    "scenario",
+    "dimension",
+    "method",
+    "feasible",
+    "vehicles",
+    "min_separation",
+    "margins",
+    "timing_s",
+}
+
+
+def _vehicle(name, p0, h0, p1, h1, kmax=1 / 3):
+    return Vehicle(
+        name,
+        Pose.from_heading(p0, h0),
+        Pose.from_heading(p1, h1),
+        kmax,
+        float("inf"),
+        1.0,
+        15.0,
+    )
+
+
+def _scenario(kmax=1 / 3):
+    return Scenario(
+        "two-uav",
+        2,
+        (
+            _vehicle("A", (0.0, 0.0), 80.0, (2.0, 30.0), 100.0, kmax),
+            _vehicle("B", (10.0, 0.0), 95.0, (12.0, 30.0), 80.0, kmax),
+        ),
+        (Obstacle("box", min=(20.0, 10.0), max=(24.0, 14.0)),),
+        ScenarioOptions(max_segments=1),
+    )
+
+
+@pytest.fixture(scope="module")
+def planned():
+    s = _scenario()
+    return s, plan_swarm(s, config=CFG)
+
+
+# ----------------------------------------------------------- independent oracle
+
+
+def _bezier(cp, t, der=0):
+    """NumPy Bernstein evaluation of a degree-5 curve or its derivatives."""
+    c = np.asarray(cp, float)
+    for _ in range(der):
+        c = (c.shape[0] - 1) * np.diff(c, axis=0)
+    n = c.shape[0] - 1
+    b = np.stack([comb(n, k) * (1 - t) ** (n - k) * t**k for k in range(n + 1)], -1)
+    return b @ c
+
+
+def _box_distance(p, lo, hi):
+    out = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=-1)
+    inside = np.all((p >= lo) & (p <= hi), axis=-1)
+    depth = np.min(np.minimum(p - lo, hi - p), axis=-1)
+    return np.where(inside, -depth, out)
+
+
+def _dense_check(scenario, result, n=20001):
+    t = np.linspace(0.0, 1.0, n)
+    cps = np.asarray(result.curves.control_points)
+    paths, lengths = [], []
+    for i, v in enumerate(scenario.vehicles):
+        pts, s_all = [], [0.0]
+        for k in range(cps.shape[1]):
+            if not result.segment_mask[i, k]:
+                continue
+            cp = cps[i, k]
+            d1, d2 = _bezier(cp, t, 1), _bezier(cp, t, 2)
+            kap = (
+                np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+                / np.linalg.norm(d1, axis=-1) ** 3
+            )
+            assert kap.max() <= v.max_curvature + 1e-9
+            p = _bezier(cp, t)
+            for ob in scenario.obstacles:
+                d = _box_distance(p, np.asarray(ob.min), np.asarray(ob.max))
+                assert d.min() >= v.safety_radius - 1e-9
+            sp = np.linalg.norm(d1, axis=-1)
+            seg = np.concatenate([[0.0], np.cumsum(0.5 * (sp[1:] + sp[:-1]) / (n - 1))])
+            s_all.extend(list(s_all[-1] + seg[1:]))
+            pts.append(p[1:] if pts else p)
+        path = np.concatenate(pts)
+        paths.append((np.asarray(s_all), path))
+        lengths.append(s_all[-1])
+    lengths = np.asarray(lengths)
+    np.testing.assert_allclose(lengths, result.length, rtol=1e-7)
+    if scenario.options.equal_length:
+        assert np.ptp(lengths) <= 1e-5
+    t_end = max(lengths / 15.0)
+    times = np.linspace(0.0, t_end, 20001)
+    pos = []
+    for s, path in paths:
+        q = np.clip(15.0 * times, 0.0, s[-1])
+        pos.append(np.stack([np.interp(q, s, path[:, j]) for j in range(2)], -1))
+    d = np.linalg.norm(pos[0] - pos[1], axis=-1)
+    assert d.min() >= 2.0 - 1e-6
+    return lengths, d.min()
+
+
+# ------------------------------------------------------------------------ tests
+
+
+def test_feasible_result_passes_independent_dense_check(planned):
+    s, r = planned
+    assert r.feasible, r.violations
+    assert r.violations == ()
+    assert all(m >= 0 for k, m in r.margins.items() if k != "equal_length")
+    assert r.margins["equal_length"] >= -1e-6
+    lengths, dmin = _dense_check(s, r)
+    np.testing.assert_allclose(r.min_separation, dmin, atol=1e-3)
+    assert np.all(r.max_curvature <= 1 / 3)
+
+
+def test_certification_catches_deliberately_violated_bounds(planned):
+    s, r = planned
+    prob = s.to_problem()
+    curves = jax.tree_util.tree_map(jnp.asarray, r.curves)
+    mask = jnp.asarray(r.segment_mask)
+    ok = certify(curves, mask, prob)
+    assert bool(ok.feasible)
+    # curvature bound below the achieved peak of vehicle A
+    tight = float(r.max_curvature[0]) * 0.99
+    bad = dataclasses.replace(prob, max_curvature=prob.max_curvature.at[0].set(tight))
+    c = certify(curves, mask, bad)
+    assert not bool(c.feasible)
+    np.testing.assert_allclose(
+        c.curvature_margin[0], tight - r.max_curvature[0], rtol=1e-9
+    )
+    assert float(c.margins[0]) < 0
+    # an obstacle on the path
+    mid = np.asarray(r.curves.control_points)[0, 0].mean(axis=0)
+    box = dataclasses.replace(
+        prob,
+        obstacle_lo=prob.obstacle_lo.at[0].set(jnp.asarray(mid - 0.5)),
+        obstacle_hi=prob.obstacle_hi.at[0].set(jnp.asarray(mid + 0.5)),
+    )
+    c = certify(curves, mask, box)
+    assert not bool(c.feasible) and float(c.margins[2]) < 0
+    # separation: safety radii larger than half the closest approach
+    big = dataclasses.replace(prob, safety_radius=prob.safety_radius * 0 + 6.0)
+    c = certify(curves, mask, big)
+    assert not bool(c.feasible) and float(c.margins[3]) < 0
+    # unequal lengths when equal arrival is demanded
+    slow = dataclasses.replace(prob, speed=prob.speed.at[0].set(14.0))
+    c = certify(curves, mask, slow)
+    assert not bool(c.feasible) and float(c.margins[4]) < -1e-3
+
+
+def test_plan_is_invariant_to_rigid_motion(planned):
+    s, r = planned
+    rot = np.array([[0.0, -1.0], [1.0, 0.0]])
+    moved = s.transformed(rot, np.array([100.0, -50.0]))
+    r2 = plan_swarm(moved, config=CFG)
+    assert r2.feasible == r.feasible
+    np.testing.assert_allclose(r2.length, r.length, rtol=1e-6)
+    np.testing.assert_allclose(r2.max_curvature, r.max_curvature, rtol=1e-5)
+    for k in ("curvature", "clearance", "separation"):
+        np.testing.assert_allclose(r2.margins[k], r.margins[k], rtol=1e-5, atol=1e-6)
+    cp = np.asarray(r.curves.control_points) @ rot.T + np.array([100.0, -50.0])
+    np.testing.assert_allclose(np.asarray(r2.curves.control_points), cp, atol=1e-5)
+
+
+def test_infeasible_problem_reports_violations():
+    s = _scenario(kmax=0.02)  # turning radius 50 m: cannot fit in the box
+    r = plan_swarm(s, config=CFG)
+    assert not r.feasible
+    assert r.margins["curvature"] < 0
+    assert any(v.startswith("curvature: ") for v in r.violations)
+    over = [n for n, k in zip(r.names, r.max_curvature, strict=True) if k > 0.02]
+    assert over and all(
+        any(v.startswith(f"curvature: {n} margin -") for v in r.violations)
+        for n in over
+    )
+    np.testing.assert_allclose(r.margins["curvature"], 0.02 - r.max_curvature.max())
+
+
+def test_result_dict_contract_and_atomic_save(planned, tmp_path):
+    s, r = planned
+    d = r.to_dict()
+    assert CONTRACT <= set(d) and set(d) - CONTRACT <= {"violations", "iterations"}
+    assert set(d["margins"]) == {
+        "curvature",
+        "torsion",
+        "clearance",
+        "separation",
+        "equal_length",
+    }
+    assert set(d["timing_s"]) == {"compile", "solve"}
+    v = d["vehicles"][0]
+    assert set(v) == {
+        "name",
+        "segments",
+        "length",
+        "bending_energy",
+        "max_curvature",
+        "max_torsion",
+        "min_clearance",
+        "shape",
+    }
+    assert len(v["segments"][0]["control_points"]) == 6
+    assert v["shape"] in ("C", "S", "SS")
+    path = save_result(r, tmp_path / "sub" / "result.json")
+    with open(path) as f:
+        back = json.load(f)
+    assert back["feasible"] is True and back["scenario"] == "two-uav"
+    assert [p.name for p in (tmp_path / "sub").iterdir()] == ["result.json"]
+
+
+def test_thesis_method_is_certified_by_the_same_certifier(planned):
+    s, _ = planned
+    r = plan_swarm(s, method="thesis", config=CFG)
+    assert r.method == "thesis"
+    ok = certify(
+        jax.tree_util.tree_map(jnp.asarray, r.curves),
+        jnp.asarray(r.segment_mask),
+        s.to_problem(),
+    )
+    assert bool(ok.feasible) == r.feasible
+    np.testing.assert_allclose(float(ok.margins[0]), r.margins["curvature"], rtol=1e-9)
+    with pytest.raises(ValueError, match="method"):
+        plan_swarm(s, method="magic", config=CFG)
