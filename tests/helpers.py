@@ -6,6 +6,7 @@ Bézier formulas (not the PH structure), so they check the PH algebra.
 
 from __future__ import annotations
 
+import warnings
 from math import comb
 
 import numpy as np
@@ -86,7 +87,17 @@ def quad_energy(cp):
 
     coarse = _composite_gl(f, 256)
     fine = _composite_gl(f, 512)
-    return fine, abs(fine - coarse)
+    if abs(fine - coarse) <= 1e-11 * abs(fine):
+        return fine, abs(fine - coarse)
+    # unresolved (a near-cusp): adaptive quadrature split at the speed minimum
+    grid = np.linspace(0.0, 1.0, 20001)
+    tmin = grid[np.argmin(np.linalg.norm(bezier_derivs(cp, grid, 1), axis=-1))]
+    g = lambda t: f(np.array([t]))[0]  # noqa: E731
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        val, err = quad(g, 0.0, 1.0, epsabs=0.0, epsrel=1e-12, limit=2000,
+                        points=[tmin] if 0.0 < tmin < 1.0 else None)
+    return val, max(err, 1e-12 * abs(val))
 
 
 def rotation_2d(angle):
