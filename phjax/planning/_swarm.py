@@ -969,14 +969,7 @@ def _plan_arrays(
         curves, segm, cert = jax.block_until_ready(exe(*args))
         solve_s += time.perf_counter() - t0
         iters = 0
-        cut = lambda x: x[:nb]  # noqa: E731
-        return dict(
-            curves=jax.tree_util.tree_map(cut, curves),
-            segment_mask=segm[:nb],
-            certificate=jax.tree_util.tree_map(cut, cert),
-            iterations=iters,
-            timing={"compile": compile_s, "solve": solve_s},
-        )
+        return _unpadded(curves, segm, cert, nb, iters, compile_s, solve_s)
     n1 = _shard(jnp.ones((nb + n_pad, a), dtype=jnp.int32), devices)
     args = (probp, n1, cfg_r)
     exe, dt = _compiled(("grad1",), lambda: _batched_solver(1, False), args)
@@ -1069,6 +1062,11 @@ def _plan_arrays(
             iterations=iters,
             timing={"compile": compile_s, "solve": solve_s},
         )
+    return _unpadded(curves, segm, cert, nb, iters, compile_s, solve_s)
+
+
+def _unpadded(curves, segm, cert, nb, iters, compile_s, solve_s) -> dict:
+    """The raw batched result with the sharding padding (rows >= nb) removed."""
     cut = lambda x: x[:nb]  # noqa: E731
     return dict(
         curves=jax.tree_util.tree_map(cut, curves),
