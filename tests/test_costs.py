@@ -13,7 +13,9 @@ from phjax.planning._costs import (
     chain_lengths,
     clearance_distances,
     curvature_excess,
+    end_curvature_vectors,
     equal_length_residual,
+    joint_curvature_jumps,
     positions_at_times,
     sampled_curvature,
     sampled_geometry,
@@ -230,3 +232,113 @@ def test_chain_is_c1_through_intermediate_poses(dim):
         u1 = der[n - 1, 1] / np.linalg.norm(der[n - 1, 1])
         np.testing.assert_allclose(u0, sdir, atol=1e-12)
         np.testing.assert_allclose(u1, gdir, atol=1e-10)
+
+
+def _np_curvature_vector(cp, t):
+    """NumPy oracle: curvature vector (3D) / signed curvature (2D) of a Bézier."""
+    from math import comb
+
+    c = np.asarray(cp, float)
+    ders = []
+    for _ in range(2):
+        c = (c.shape[0] - 1) * np.diff(c, axis=0)
+        n = c.shape[0] - 1
+        b = np.array([comb(n, k) * (1 - t) ** (n - k) * t**k for k in range(n + 1)])
+        ders.append(b @ c)
+    d1, d2 = ders
+    if d1.shape[-1] == 2:
+        return np.array([(d1[0] * d2[1] - d1[1] * d2[0]) / np.linalg.norm(d1) ** 3])
+    return np.cross(np.cross(d1, d2), d1) / np.linalg.norm(d1) ** 4
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_end_curvature_vectors_and_joint_jumps_match_oracle(dim):
+    rng = np.random.default_rng(10 + dim)
+    start, goal = np.zeros(dim), np.full(dim, 20.0)
+    p = ChainParams(
+        log_gains=jnp.asarray(rng.normal(0, 0.2, 2)),
+        node_position=jnp.asarray(
+            [np.full(dim, 7.0), np.full(dim, 13.0)] + rng.normal(0, 1, (2, dim))
+        ),
+        node_angles=jnp.asarray(rng.normal(0, 0.5, (2, dim - 1))),
+        node_log_magnitude=jnp.asarray(rng.normal(0, 0.2, 2)),
+        free_angles=jnp.asarray(rng.normal(0, 1, (3, 2))),
+    )
+    curves, _ = build_chain(
+        p,
+        jnp.asarray(start),
+        jnp.asarray(np.eye(dim)[0]),
+        jnp.asarray(goal),
+        jnp.asarray(np.eye(dim)[1]),
+        jnp.asarray(3),
+    )
+    k0, k1 = end_curvature_vectors(curves)
+    cp = np.asarray(curves.control_points)
+    for k in range(3):
+        np.testing.assert_allclose(k0[k], _np_curvature_vector(cp[k], 0.0), atol=1e-12)
+        np.testing.assert_allclose(k1[k], _np_curvature_vector(cp[k], 1.0), atol=1e-12)
+    for n in (1, 2, 3):
+        jumps = joint_curvature_jumps(curves[None], segment_mask(jnp.array([n]), 3))
+        assert jumps.shape == (1, 2, 1 if dim == 2 else 3)
+        for j in range(2):
+            want = (
+                _np_curvature_vector(cp[j + 1], 0.0) - _np_curvature_vector(cp[j], 1.0)
+                if j + 1 < n
+                else np.zeros(jumps.shape[-1])
+            )
+            np.testing.assert_allclose(jumps[0, j], want, atol=1e-12)
+            if j + 1 < n:  # a random C¹ chain is not curvature-continuous
+                assert np.linalg.norm(want) > 1e-3
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_projection_makes_chains_curvature_continuous_and_equal_length(dim):
+    from phjax.planning._project import project_equalities
+
+    rng = np.random.default_rng(20 + dim)
+    a, k = 2, 3
+    start = np.stack([np.zeros(dim), np.r_[8.0, np.zeros(dim - 1)]])
+    goal = start + np.full(dim, 25.0)
+    sdir = np.tile(np.eye(dim)[0], (a, 1))
+    gdir = np.tile(np.eye(dim)[1], (a, 1))
+    prob = _problem(start, goal, sdir, gdir)
+    prob = type(prob)(**{**vars(prob), "equal_length": jnp.asarray(True)})
+    scale = float(np.linalg.norm(goal[0] - start[0]))
+    nodes = np.stack([np.full(dim, 8.0), np.full(dim, 17.0)]) / scale
+    p = ChainParams(
+        log_gains=jnp.asarray(rng.normal(0, 0.1, (a, 2))),
+        node_position=jnp.asarray(nodes + rng.normal(0, 0.02, (a, 2, dim))),
+        node_angles=jnp.asarray(0.785 + rng.normal(0, 0.1, (a, 2, dim - 1))),
+        node_log_magnitude=jnp.asarray(rng.normal(0, 0.1, (a, 2))),
+        free_angles=jnp.asarray(rng.normal(0, 0.3, (a, k, 2))),
+    )
+    n_seg = jnp.array([k, 2])
+    branch = jnp.zeros((a, k), jnp.int32)
+    batch = lambda x: jnp.asarray(x)[None]  # noqa: E731
+    out = project_equalities(
+        jax.tree_util.tree_map(batch, p),
+        jax.tree_util.tree_map(batch, prob),
+        batch(n_seg),
+        batch(branch),
+        jnp.array([scale]),
+        20,
+    )
+    out = jax.tree_util.tree_map(lambda x: x[0], out)
+
+    def chains(q):
+        q = ChainParams(**{**vars(q), "node_position": start[:, None] + scale * q.node_position})
+        return jax.vmap(build_chain)(
+            q, jnp.asarray(start), jnp.asarray(sdir), jnp.asarray(goal),
+            jnp.asarray(gdir), n_seg, branch,
+        )[0]
+
+    mask = segment_mask(n_seg, k)
+    before = np.abs(joint_curvature_jumps(chains(p), mask)).max()
+    c = chains(out)
+    after = np.abs(joint_curvature_jumps(c, mask)).max()
+    _, lengths = chain_lengths(c, mask)
+    assert before > 1e-3
+    assert after < 1e-9 * (1 / 3)
+    np.testing.assert_allclose(lengths[0], lengths[1], rtol=1e-10)
+    # the projection is a small move: nodes stay close
+    assert np.abs(np.asarray(out.node_position - p.node_position)).max() < 0.2

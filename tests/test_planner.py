@@ -17,8 +17,10 @@ from phjax.planning import (
     Vehicle,
     certify,
     plan_swarm,
+    plan_swarms,
     save_result,
 )
+from phjax import curvature as phjax_curvature
 from phjax.planning._scenario import ScenarioOptions
 
 CFG = PlanConfig(num_steps=300, num_restarts=2, max_segments=1)
@@ -176,6 +178,43 @@ def test_certification_catches_deliberately_violated_bounds(planned):
     assert not bool(c.feasible) and float(c.margins[4]) < -1e-3
 
 
+def test_certification_catches_a_curvature_jump_at_a_joint():
+    """A C¹ chain whose joint curvatures differ is not certified (G² check)."""
+    from phjax.planning._chain import ChainParams, build_chain
+
+    s = Scenario(
+        "one",
+        2,
+        (_vehicle("A", (0.0, 0.0), 0.0, (30.0, 10.0), 0.0, kmax=1.0),),
+        (),
+        ScenarioOptions(max_segments=2),
+    )
+    prob = s.to_problem()
+    p = ChainParams(
+        log_gains=jnp.zeros(2),
+        node_position=jnp.array([[15.0, 8.0]]),
+        node_angles=jnp.array([[0.3]]),
+        node_log_magnitude=jnp.zeros(1),
+        free_angles=jnp.zeros((2, 2)),
+    )
+    curves, _ = build_chain(
+        p, prob.start[0], prob.start_direction[0], prob.goal[0],
+        prob.goal_direction[0], jnp.asarray(2),
+    )
+    curves = jax.tree_util.tree_map(lambda x: x[None], curves)
+    mask = jnp.ones((1, 2), bool)
+    c = certify(curves, mask, prob)
+    k = np.asarray(phjax_curvature(curves, jnp.array([0.0, 1.0])))[0]
+    want = abs(k[1, 0] - k[0, 1])  # the magnitude of the signed jump
+    assert want > 1e-3
+    np.testing.assert_allclose(c.curvature_jump[0], want, rtol=1e-9)
+    assert float(c.continuity_margin[0]) < 0 and not bool(c.feasible)
+    # the other constraints hold: only the joint fails
+    assert float(c.curvature_margin[0]) > 0
+    one = certify(curves[:, :1], mask[:, :1], prob)
+    assert float(one.curvature_jump[0]) == 0.0
+
+
 def test_plan_is_invariant_to_rigid_motion(planned):
     s, r = planned
     rot = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -249,3 +288,64 @@ def test_thesis_method_is_certified_by_the_same_certifier(planned):
     np.testing.assert_allclose(float(ok.margins[0]), r.margins["curvature"], rtol=1e-9)
     with pytest.raises(ValueError, match="method"):
         plan_swarm(s, method="magic", config=CFG)
+
+
+def _np_signed_curvature(cp, t):
+    d1, d2 = _bezier(cp, t, 1), _bezier(cp, t, 2)
+    return (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]) / np.linalg.norm(
+        d1, axis=-1
+    ) ** 3
+
+
+def test_chains_are_curvature_continuous_and_beat_single_segments():
+    """Pose pairs whose best single segment is far above the Dubins bound are
+    re-planned as chains: certified, C¹ and G² at the joints under an
+    independent NumPy check, within the curvature bound on a dense grid, and
+    never shorter than the Dubins lower bound."""
+    from phjax.planning._dubins import dubins_shortest_path
+
+    pairs = [  # (x, y, heading deg) start and goal
+        ((42.87, 1.68, -98.22), (22.02, 47.73, -20.61)),
+        ((2.05, 0.83, -64.13), (4.54, 29.02, -96.35)),
+    ]
+    scen = [
+        Scenario(
+            f"pair{i}",
+            2,
+            (_vehicle("U", a[:2], a[2], b[:2], b[2]),),
+            (),
+            ScenarioOptions(max_segments=3, equal_length=False),
+        )
+        for i, (a, b) in enumerate(pairs)
+    ]
+    cfg = dataclasses.replace(CFG, max_segments=3, energy_weight=0.0)
+    results = plan_swarms(scen, config=cfg)
+    single = plan_swarms(scen, config=dataclasses.replace(cfg, max_segments=1))
+    rad = np.radians
+    lower = np.asarray(
+        dubins_shortest_path(
+            np.array([[a[0], a[1], rad(a[2])] for a, _ in pairs]),
+            np.array([[b[0], b[1], rad(b[2])] for _, b in pairs]),
+            3.0,
+        ).length
+    )
+    t = np.linspace(0.0, 1.0, 20001)
+    chained = 0
+    for r, r1, lb in zip(results, single, lower, strict=True):
+        assert r.feasible, r.violations
+        assert lb <= r.length[0] <= r1.length[0] + 1e-9
+        cps = np.asarray(r.curves.control_points)[0][r.segment_mask[0]]
+        chained += len(cps) > 1
+        for k, cp in enumerate(cps):
+            assert np.abs(_np_signed_curvature(cp, t)).max() <= 1 / 3 + 1e-9
+            if k == 0:
+                continue
+            prev = cps[k - 1]
+            np.testing.assert_allclose(_bezier(prev, 1.0), _bezier(cp, 0.0), atol=1e-9)
+            np.testing.assert_allclose(
+                _bezier(prev, 1.0, 1), _bezier(cp, 0.0, 1), atol=1e-8
+            )
+            jump = _np_signed_curvature(cp, 0.0) - _np_signed_curvature(prev, 1.0)
+            assert abs(jump) <= 1e-6 / 3
+    assert chained >= 1
+    assert results[0].length[0] < 0.97 * single[0].length[0]

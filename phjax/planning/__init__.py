@@ -3,11 +3,11 @@
 from ._certify import Certificate as Certificate
 from ._certify import certify as certify
 from ._chain import ChainParams as ChainParams
-from ._problem import SwarmProblem as SwarmProblem
 from ._dubins import DUBINS_WORDS as DUBINS_WORDS
 from ._dubins import DubinsPath as DubinsPath
 from ._dubins import dubins_shortest_path as dubins_shortest_path
 from ._dubins import sample_dubins as sample_dubins
+from ._problem import SwarmProblem as SwarmProblem
 from ._scenario import Obstacle as Obstacle
 from ._scenario import Pose as Pose
 from ._scenario import Scenario as Scenario

@@ -20,6 +20,9 @@ What is certified, per active vehicle ``i`` and segment ``k``:
   that has arrived stays at its goal) on ``M K`` time samples up to the last
   arrival. The distance of two vehicles is ``(V_i + V_j)``-Lipschitz in time, so
   the same midpoint bound holds; margin = bound minus ``Rs_i + Rs_j``.
+* **curvature continuity** (G²) at the joints of chains: the jump of the exact
+  end curvature vectors (from the control points) is at most
+  ``continuity_tolerance κmax``.
 * **equal length** (simultaneous arrival): margin ``-max_i |L_i - V_i T*|`` with
   ``T*`` the latest arrival time; for equal speeds ``-(max L - min L)``. It holds
   when ``>= -length_tolerance``.
@@ -42,6 +45,7 @@ from ._costs import (
     chain_lengths,
     clearance_distances,
     equal_length_residual,
+    joint_curvature_jumps,
     positions_at_times,
 )
 from ._problem import SwarmProblem
@@ -64,6 +68,8 @@ __all__ = ["Certificate", "certify"]
         "arrival_residual",
         "curvature_margin",
         "torsion_margin",
+        "curvature_jump",
+        "continuity_margin",
         "margins",
         "feasible",
     ],
@@ -86,6 +92,11 @@ class Certificate:
         flight_time: ``(A,)`` ``L_i / V_i``.
         arrival_residual: ``(A,)`` ``L_i - V_i max_j(L_j/V_j)`` (<= 0).
         curvature_margin: ``(A,)``; torsion_margin: ``(A,)`` bound minus max.
+        curvature_jump: ``(A,)`` largest jump of the curvature vector at a joint
+            of the chain (0 for single segments); curvature continuity (G²)
+            holds when it is at most ``continuity_tolerance * κmax``.
+        continuity_margin: ``(A,)`` ``continuity_tolerance * κmax`` minus that
+            jump (``+inf`` for masked agents).
         margins: ``(5,)`` swarm margins in the order of :data:`MARGIN_NAMES`.
         feasible: ``()`` bool.
     """
@@ -102,6 +113,8 @@ class Certificate:
     arrival_residual: jax.Array
     curvature_margin: jax.Array
     torsion_margin: jax.Array
+    curvature_jump: jax.Array
+    continuity_margin: jax.Array
     margins: jax.Array
     feasible: jax.Array
 
@@ -153,6 +166,7 @@ def certify(
     length_tolerance: jax.Array | float = 1e-6,
     enclose_boxes: bool = False,
     time_chunk: int = 250,
+    continuity_tolerance: jax.Array | float = 1e-6,
 ) -> Certificate:
     """Certify one swarm's chains against every constraint of ``problem``.
 
@@ -166,6 +180,8 @@ def certify(
         length_tolerance: absolute tolerance [m] of the equal-length condition.
         enclose_boxes: check boxes as their enclosing balls (the thesis' option).
         time_chunk: static, time samples per scan step (memory only).
+        continuity_tolerance: largest curvature-vector jump at a joint, relative
+            to the vehicle's κmax.
 
     Returns:
         :class:`Certificate`. Jit- and vmap-able (``vmap`` over swarms).
@@ -217,6 +233,12 @@ def certify(
     required = rs[:, None] + rs[None, :]
     pair_margin = dbound - required
 
+    jumps = safe_norm(joint_curvature_jumps(curves, active))  # (A, K - 1)
+    jump = jnp.where(agent, jnp.max(jumps, axis=-1, initial=0.0), 0.0)
+    ctol = jnp.asarray(continuity_tolerance, dtype=dtype) * problem.max_curvature
+    cont_margin = jnp.where(agent, ctol - jump, jnp.inf)
+    cont_ok = jnp.all(cont_margin >= 0)
+
     resid = equal_length_residual(length, speed, agent)
     eq_margin = -jnp.max(jnp.abs(resid))
 
@@ -242,6 +264,7 @@ def certify(
         & (margins[2] >= 0)
         & (margins[3] >= 0)
         & eq_ok
+        & cont_ok
     )
     return Certificate(
         segment_max_curvature=kmax,
@@ -256,6 +279,8 @@ def certify(
         arrival_residual=resid,
         curvature_margin=curv_margin,
         torsion_margin=tors_margin,
+        curvature_jump=jump,
+        continuity_margin=cont_margin,
         margins=margins,
         feasible=feasible,
     )

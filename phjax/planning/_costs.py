@@ -33,7 +33,9 @@ __all__ = [
     "chain_lengths",
     "clearance_distances",
     "curvature_excess",
+    "end_curvature_vectors",
     "equal_length_residual",
+    "joint_curvature_jumps",
     "positions_at_times",
     "sampled_curvature",
     "sampled_torsion",
@@ -102,6 +104,49 @@ def sampled_geometry(curves, t: jax.Array):
         d3 = evaluate(curves, t, derivative=3)
         tau = safe_div(jnp.sum(c * d3, axis=-1), c2)
     return pts, kappa, tau, dens
+
+
+def end_curvature_vectors(curves) -> tuple[jax.Array, jax.Array]:
+    """Curvature vectors at ``t = 0`` and ``t = 1`` from the control points.
+
+    Planar: the signed curvature ``(r' × r'') / |r'|^3`` as ``(*B, 1)``; spatial:
+    ``κ N = ((r' × r'') × r') / |r'|^4`` as ``(*B, 3)``. With ``r'(0) = 5 ΔP_0``,
+    ``r''(0) = 20 Δ²P_0`` (and the mirror at ``t = 1``) these are exact.
+
+    Returns:
+        ``(k_start, k_end)``, each ``(*B, 1)`` (2D) or ``(*B, 3)`` (3D).
+    """
+    cp = curves.control_points
+    ends = (
+        (
+            5.0 * (cp[..., 1, :] - cp[..., 0, :]),
+            20.0 * (cp[..., 2, :] - 2.0 * cp[..., 1, :] + cp[..., 0, :]),
+        ),
+        (
+            5.0 * (cp[..., 5, :] - cp[..., 4, :]),
+            20.0 * (cp[..., 5, :] - 2.0 * cp[..., 4, :] + cp[..., 3, :]),
+        ),
+    )
+    out = []
+    for d1, d2 in ends:
+        sig2 = jnp.sum(d1 * d1, axis=-1, keepdims=True)
+        if curves.dim == 2:
+            out.append(safe_div(_cross_z(d1, d2), sig2 * jnp.sqrt(sig2)))
+        else:
+            out.append(safe_div(jnp.cross(jnp.cross(d1, d2), d1), sig2 * sig2))
+    return out[0], out[1]
+
+
+def joint_curvature_jumps(curves, seg_mask: jax.Array) -> jax.Array:
+    """Jumps of the curvature vector at the joints of chains, ``(A, K - 1, c)``.
+
+    ``k_start(segment j + 1) - k_end(segment j)`` (``c = 1`` signed curvature in
+    2D, ``c = 3`` the curvature vector in 3D); zero where either segment is
+    masked. A chain is curvature-continuous (G²) when they all vanish.
+    """
+    k0, k1 = end_curvature_vectors(curves)
+    joint = seg_mask[..., 1:] & seg_mask[..., :-1]
+    return jnp.where(joint[..., None], k0[..., 1:, :] - k1[..., :-1, :], 0.0)
 
 
 def bending_energy_fixed(curves, nodes: int = 32) -> jax.Array:

@@ -17,7 +17,9 @@ import functools
 import jax
 
 #: ``obstacle_kind`` codes.
-OBSTACLE_BALL = 0  # circle (2D) or sphere (3D): ``obstacle_center``, ``obstacle_radius``
+OBSTACLE_BALL = (
+    0  # circle (2D) or sphere (3D): ``obstacle_center``, ``obstacle_radius``
+)
 OBSTACLE_BOX = 1  # axis-aligned rectangle/box: ``obstacle_lo``, ``obstacle_hi``
 
 

@@ -25,7 +25,6 @@ import jax
 import jax.numpy as jnp
 
 from .._numerics import safe_norm
-from ._certify import certify
 from ._costs import bending_energy_fixed, clearance_distances
 
 __all__ = ["thesis_solver", "thesis_swarm"]
@@ -77,7 +76,8 @@ def _feasible(problem, curves, cfg):
 
 
 def thesis_swarm(problem, cfg):
-    """The baseline for one (unbatched) swarm: ``(curves (A, 1), segm, cert)``."""
+    """The baseline for one (unbatched) swarm: ``(curves (A, 1), segm)`` (certified
+    by the caller)."""
     from .. import arc_length
 
     dtype = problem.start.dtype
@@ -143,16 +143,7 @@ def thesis_swarm(problem, cfg):
     lo_g, hi_g = jax.lax.fori_loop(0, _BISECT, body, (lo_g, hi_g))
     scale = jnp.exp(jnp.where(found, hi_g, 0.0))[:, None]
     final = _curves_for_gain(problem, k0[:, None] * scale, k1[:, None] * scale)
-    segm1 = agent[:, None]
-    cert = certify(
-        final,
-        segm1,
-        problem,
-        num_samples=cfg.certify_samples,
-        length_tolerance=cfg.length_tolerance,
-        enclose_boxes=cfg.enclose_boxes,
-    )
-    return final, segm1, cert
+    return final, agent[:, None]
 
 
 def thesis_solver():

@@ -1,0 +1,150 @@
+"""Settings of the swarm solver (:class:`PlanConfig`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["PlanConfig"]
+
+_DATA = [
+    "learning_rate",
+    "chain_learning_rate",
+    "energy_weight",
+    "length_weight",
+    "penalty_start",
+    "penalty_end",
+    "curvature_slack",
+    "clearance_slack",
+    "separation_slack",
+    "length_tolerance",
+    "continuity_tolerance",
+    "continuity_weight",
+    "init_gain",
+    "init_spread",
+    "chain_threshold",
+    "seed",
+]
+_META = [
+    "num_steps",
+    "num_restarts",
+    "num_samples",
+    "num_time_samples",
+    "energy_nodes",
+    "max_segments",
+    "certify_samples",
+    "polish_steps",
+    "projection_steps",
+    "enclose_boxes",
+]
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass, data_fields=_DATA, meta_fields=_META
+)
+@dataclasses.dataclass(frozen=True)
+class PlanConfig:
+    """Solver settings. Floats are data (a new value never recompiles); the ints
+    that shape arrays or loops are static.
+
+    Attributes:
+        num_steps: Adam steps per stage (static).
+        num_restarts: seeded initialisations per swarm, solved side by side (static).
+        num_samples: parameter samples per segment for the sampled costs (static).
+        num_time_samples: time samples per segment for the separation cost (static).
+        energy_nodes: Gauss–Legendre nodes of the energy cost (static).
+        max_segments: most segments per vehicle when a single one fails; 1
+            disables intermediate poses (static). ``None``: the scenario's
+            ``options.max_segments`` (3 by default).
+        certify_samples: samples per segment of the certificate (>= 2000, static).
+        polish_steps: Newton steps of the final length equalisation (static).
+        projection_steps: Levenberg–Marquardt steps of the final projection onto
+            curvature continuity at the joints and equal lengths (static).
+        enclose_boxes: treat boxes as their enclosing balls (static).
+        learning_rate: Adam step size (in log-gain / chord units).
+        chain_learning_rate: Adam step size of the chain stage (intermediate
+            poses couple the segments: smaller steps converge to shorter paths).
+        energy_weight: weight of ``Σ E · chord``.
+        length_weight: weight of ``Σ L / chord``.
+        penalty_start, penalty_end: penalty weight at the first and last step
+            (geometric continuation).
+        curvature_slack: relative slack; costs use ``(1 - slack) κmax`` (and τmax).
+        clearance_slack: extra distance [m] demanded by the clearance cost.
+        separation_slack: extra distance [m] demanded by the separation cost.
+        length_tolerance: equal-length tolerance of the certificate [m].
+        continuity_tolerance: largest certified curvature jump at a joint of a
+            chain, relative to κmax.
+        continuity_weight: weight of the curvature-jump penalty (relative to
+            the other penalties).
+        init_gain: initial end-derivative magnitude (chord units).
+        init_spread: spread of the restarts' log-gains.
+        chain_threshold: a feasible planar single segment longer than
+            ``(1 + chain_threshold)`` times its Dubins length (the lower bound)
+            is re-planned as a chain too, and the shorter certified plan kept;
+            ``inf`` disables (chains then only replace failing segments).
+        seed: seed of the restarts' random perturbations.
+    """
+
+    num_steps: int = 400
+    num_restarts: int = 6
+    num_samples: int = 48
+    num_time_samples: int = 48
+    energy_nodes: int = 24
+    max_segments: int | None = None
+    certify_samples: int = 2000
+    polish_steps: int = 8
+    projection_steps: int = 8
+    enclose_boxes: bool = False
+    learning_rate: float | jax.Array = 0.05
+    chain_learning_rate: float | jax.Array = 0.01
+    energy_weight: float | jax.Array = 0.005
+    length_weight: float | jax.Array = 1.0
+    penalty_start: float | jax.Array = 1.0e3
+    penalty_end: float | jax.Array = 1.0e6
+    curvature_slack: float | jax.Array = 0.03
+    clearance_slack: float | jax.Array = 0.1
+    separation_slack: float | jax.Array = 0.2
+    length_tolerance: float | jax.Array = 1.0e-6
+    continuity_tolerance: float | jax.Array = 1.0e-6
+    continuity_weight: float | jax.Array = 1.0
+    init_gain: float | jax.Array = 1.2
+    init_spread: float | jax.Array = 0.35
+    chain_threshold: float | jax.Array = 0.03
+    seed: int | jax.Array = 0
+
+    def __post_init__(self):
+        if not isinstance(self.num_steps, int) or self.num_steps < 1:
+            raise ValueError(f"`num_steps` must be an int >= 1, got {self.num_steps!r}")
+        if not isinstance(self.num_restarts, int) or self.num_restarts < 1:
+            raise ValueError(
+                f"`num_restarts` must be an int >= 1, got {self.num_restarts!r}"
+            )
+        if self.max_segments is not None and (
+            not isinstance(self.max_segments, int) or self.max_segments < 1
+        ):
+            raise ValueError(
+                f"`max_segments` must be None or an int >= 1, got {self.max_segments!r}"
+            )
+        if not isinstance(self.projection_steps, int) or self.projection_steps < 0:
+            raise ValueError(
+                f"`projection_steps` must be an int >= 0, got {self.projection_steps!r}"
+            )
+        if not isinstance(self.certify_samples, int) or self.certify_samples < 2:
+            raise ValueError(
+                f"`certify_samples` must be an int >= 2, got {self.certify_samples!r}"
+            )
+        for name in ("num_samples", "num_time_samples", "energy_nodes"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 2:
+                raise ValueError(f"`{name}` must be an int >= 2, got {v!r}")
+
+    def data(self, dtype) -> PlanConfig:
+        """Copy with the data fields as arrays of ``dtype`` (seed as int32)."""
+        kw = {}
+        for name in _DATA:
+            v = getattr(self, name)
+            kw[name] = jnp.asarray(v, dtype=jnp.int32 if name == "seed" else dtype)
+        return dataclasses.replace(self, **kw)

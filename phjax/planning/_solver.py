@@ -1,0 +1,575 @@
+"""The gradient solver's kernel: costs, penalty continuation, restarts, polish.
+
+Everything here is batched natively over a leading swarm axis ``N`` (and the
+restart axis ``R`` inside the optimiser): the loops (``lax.scan`` over Adam
+steps, bisection and projection loops) sit *outside* the ``vmap``-ped per-swarm
+functions, so each loop body is traced and batched once (vmapping a loop
+re-batches its body at every level, which dominated the compile time).
+
+Entry point: :func:`batched_solver` ``(k_max, staged)`` -> a jitted
+``solve(problems, n_seg, cfg[, init]) -> (curves, segm, params)``; the result is
+certified separately (:data:`batched_certify`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .._numerics import safe_norm
+from ._certify import certify
+from ._chain import (
+    ChainParams,
+    build_chain,
+    chain_params_from_curve,
+    segment_mask,
+)
+from ._config import PlanConfig
+from ._costs import (
+    chain_lengths,
+    equal_length_residual,
+    joint_curvature_jumps,
+    sampled_geometry,
+    separation_distances,
+)
+from ._obstacles import problem_signed_distance
+from ._problem import SwarmProblem
+from ._project import project_equalities
+
+__all__ = ["batched_certify", "batched_solver"]
+
+
+def _vehicle_chains(params, problem, n_seg, branch=None):
+    """Chains of all agents of one swarm: curves (A, K), branch (A, K)."""
+    if branch is None:
+        f = lambda p, a, b, c, d, n: build_chain(p, a, b, c, d, n)  # noqa: E731
+        return jax.vmap(f)(
+            params,
+            problem.start,
+            problem.start_direction,
+            problem.goal,
+            problem.goal_direction,
+            n_seg,
+        )
+    return jax.vmap(build_chain)(
+        params,
+        problem.start,
+        problem.start_direction,
+        problem.goal,
+        problem.goal_direction,
+        n_seg,
+        branch,
+    )
+
+
+def _chord_scale(problem):
+    chord = safe_norm(problem.goal - problem.start)
+    a = problem.agent_mask
+    return jnp.sum(jnp.where(a, chord, 0.0)) / jnp.maximum(jnp.sum(a), 1)
+
+
+def _physical(params: ChainParams, problem) -> ChainParams:
+    """Node positions are optimised in chord units relative to the start."""
+    scale = jax.lax.stop_gradient(_chord_scale(problem))
+    return dataclasses.replace(
+        params,
+        node_position=problem.start[:, None, :] + scale * params.node_position,
+    )
+
+
+def _normalised(params: ChainParams, problem) -> ChainParams:
+    scale = _chord_scale(problem)
+    return dataclasses.replace(
+        params, node_position=(params.node_position - problem.start[:, None, :]) / scale
+    )
+
+
+def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
+    """Cost terms of one swarm. Returns (objective parts, curves, branch, segm)."""
+    curves, branch = _vehicle_chains(_physical(params, problem), problem, n_seg, branch)
+    dtype = curves.dtype
+    k_max = params.free_angles.shape[-2]
+    agent = problem.agent_mask
+    segm = segment_mask(n_seg, k_max) & agent[:, None]
+    scale = jax.lax.stop_gradient(_chord_scale(problem))
+    x, w = np.polynomial.legendre.leggauss(cfg.num_samples)
+    t = jnp.asarray(np.concatenate([[0.0], 0.5 * (x + 1.0), [1.0]]), dtype=dtype)
+    w = jnp.asarray(np.concatenate([[0.0], 0.5 * w, [0.0]]), dtype=dtype)
+    pts, kappa, tau, dens = sampled_geometry(curves, t)  # (A, K, M[, dim])
+    energy = jnp.sum(jnp.where(segm, jnp.sum(dens * w, -1), 0.0), -1)
+    _, length = chain_lengths(curves, segm)
+    kscale = 1.0 - cfg.curvature_slack
+    m = t.shape[0]
+    kx = jax.nn.relu(kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0)
+    ck = jnp.sum(jnp.where(segm[..., None], kx**2, 0.0), axis=(-1, -2)) / m
+    if problem.start.shape[-1] == 3:
+        tx = jax.nn.relu(
+            jnp.abs(tau) / (problem.max_torsion * kscale)[:, None, None] - 1.0
+        )
+        tk = jnp.sum(jnp.where(segm[..., None], tx**2 / (1 + tx), 0.0), (-1, -2)) / m
+    else:
+        tk = jnp.zeros_like(ck)
+    d_obs = problem_signed_distance(pts, problem, enclose_boxes=cfg.enclose_boxes)
+    clr = jnp.min(d_obs, axis=-1) - problem.safety_radius[:, None, None]
+    clr = jnp.where(segm[..., None], clr, jnp.inf)
+    pc = jnp.where(
+        jnp.isfinite(clr), jax.nn.relu(cfg.clearance_slack - clr) / scale, 0.0
+    )
+    pen_clear = jnp.sum(pc**2, axis=(-1, -2))
+    flight = jnp.where(agent, length / problem.speed, 0.0)
+    t_end = jax.lax.stop_gradient(jnp.max(flight))
+    times = jnp.linspace(0.0, 1.0, cfg.num_time_samples * k_max, dtype=dtype) * t_end
+    dist, req = separation_distances(curves, segm, problem, times)
+    ps = jnp.where(
+        jnp.isfinite(dist),
+        jax.nn.relu(req[..., None] + cfg.separation_slack - dist) / scale,
+        0.0,
+    )
+    pen_sep = 0.5 * jnp.sum(ps**2)
+    # curvature continuity (G²) at the joints of chains, relative to κmax
+    jumps = joint_curvature_jumps(curves, segm) / problem.max_curvature[:, None, None]
+    pen_g2 = cfg.continuity_weight * jnp.sum(jumps**2)
+    resid = equal_length_residual(length, problem.speed, agent)
+    pen_eq = jnp.where(problem.equal_length, jnp.sum((resid / scale) ** 2), 0.0)
+    cost = (
+        cfg.energy_weight * jnp.sum(jnp.where(agent, energy, 0.0)) * scale
+        + cfg.length_weight * jnp.sum(jnp.where(agent, length, 0.0)) / scale
+    )
+    parts = jnp.stack(
+        [
+            jnp.sum(jnp.where(agent, ck, 0.0)),
+            jnp.sum(jnp.where(agent, tk, 0.0)),
+            jnp.sum(pen_clear),
+            pen_sep,
+        ]
+    )
+    viol = jnp.sum(parts)
+    # the joints' curvature continuity is an equality, like equal arrival: the
+    # final projection removes small residuals, so it is ranked like pen_eq
+    return cost, viol, pen_eq, pen_g2
+
+
+def _loss(params, problem, n_seg, cfg, weight, branch):
+    cost, viol, pen_eq, pen_g2 = _terms(params, problem, n_seg, cfg, branch)
+    return cost + weight * (viol + pen_eq + pen_g2), (cost, viol, pen_eq, pen_g2)
+
+
+def _clip_params(p: ChainParams) -> ChainParams:
+    return dataclasses.replace(
+        p,
+        log_gains=jnp.clip(p.log_gains, -3.0, 2.5),
+        node_log_magnitude=jnp.clip(p.node_log_magnitude, -3.0, 2.5),
+    )
+
+
+def _per_restart(f):
+    """Lift a per-swarm function ``f(params, problem, n_seg, *per_restart)`` to
+    params ``(N, R, ...)``, problems ``(N, ...)``, ``n_seg`` ``(N, A)``."""
+    inner = jax.vmap(f, in_axes=(0, None, None, 0))
+    return jax.vmap(inner, in_axes=(0, 0, 0, 0))
+
+
+def _optimise(params, problems, n_seg, cfg: PlanConfig):
+    """Adam with geometric penalty continuation over a batch of swarms.
+
+    Args:
+        params: :class:`ChainParams` with leading axes ``(N, R)`` (swarm, restart).
+        problems: batched :class:`SwarmProblem` ``(N, ...)``; n_seg: ``(N, A)``.
+
+    Returns:
+        ``(params, (cost, violation, equal-length penalty), branch)``: the final
+        iterates, the cost terms at the last step ``(N, R)`` each (for ranking
+        restarts) and the planar branches of the last phase ``(N, R, A, K)``.
+    """
+    sched = optax.cosine_decay_schedule(cfg.learning_rate, cfg.num_steps, alpha=0.05)
+    opt = optax.adam(sched)  # elementwise: one optimiser for the whole batch
+    state = opt.init(params)
+    n = cfg.num_steps
+    dtype = cfg.learning_rate.dtype
+    frac = jnp.arange(n, dtype=dtype) / max(n - 1, 1)
+    weights = cfg.penalty_start * (cfg.penalty_end / cfg.penalty_start) ** frac
+    grad1 = jax.grad(_loss, has_aux=True)
+    grad = _per_restart(lambda p, q, k, wb: grad1(p, q, k, cfg, wb[0], wb[1]))
+    chains = _per_restart(lambda p, q, k, _: _vehicle_chains(_physical(p, q), q, k)[1])
+    nr = params.log_gains.shape[:2]
+    dummy = jnp.zeros(nr, dtype=dtype)
+    # the planar branch is the minimum-energy one at the start of each quarter
+    # of the run (frozen in between: no discontinuous switches inside a phase)
+    quarters = 4
+    per = -(-n // quarters)
+    weights = jnp.pad(weights, (0, per * quarters - n), mode="edge").reshape(
+        quarters, per
+    )
+    zero = jnp.zeros(nr, dtype=dtype)
+
+    def phase(carry, ws):
+        p, s, _, _ = carry
+        branch = chains(p, problems, n_seg, dummy)
+        (p, s, terms), _ = jax.lax.scan(
+            lambda c, w: step(c, w, branch), (p, s, (zero,) * 4), ws
+        )
+        return (p, s, terms, branch), None
+
+    def step(carry, w, branch):
+        p, s, _ = carry
+        g, terms = grad(p, problems, n_seg, (jnp.broadcast_to(w, nr), branch))
+        g = jax.tree_util.tree_map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
+        upd, s = opt.update(g, s, p)
+        p = _clip_params(optax.apply_updates(p, upd))
+        return (p, s, terms), None
+
+    branch0 = chains(params, problems, n_seg, dummy)
+    init = (params, state, (zero,) * 4, branch0)
+    (params, _, terms, branch), _ = jax.lax.scan(phase, init, weights)
+    return params, terms, branch
+
+
+def _shift_magnitudes(p: ChainParams, c) -> ChainParams:
+    return dataclasses.replace(
+        p,
+        log_gains=p.log_gains + c[:, None],
+        node_log_magnitude=p.node_log_magnitude + c[:, None],
+    )
+
+
+def _polish_lengths(params, problems, n_seg, branch, cfg: PlanConfig):
+    """Equalise flight times exactly (batch ``(N, A, ...)``): per vehicle, a
+    common shift ``c >= 0`` of all its log magnitudes with ``L_i(c) = V_i T*``
+    (``T*`` the latest arrival): the first ``c`` of a grid on ``[0, 0.8]``
+    reaching the target, then bisection (branch fixed; shorter paths only grow,
+    by small shifts). Vehicles that cannot reach the target keep ``c = 0`` (the
+    certificate then reports it)."""
+    k_max = params.free_angles.shape[-2]
+
+    def lengths_one(p, q, k, b, c):
+        curves, _ = _vehicle_chains(_physical(_shift_magnitudes(p, c), q), q, k, b)
+        segm = segment_mask(k, k_max) & q.agent_mask[:, None]
+        return chain_lengths(curves, segm)[1]
+
+    lengths = jax.vmap(lengths_one)
+    agent = problems.agent_mask
+    speed = problems.speed
+    dtype = speed.dtype
+    l0 = lengths(params, problems, n_seg, branch, jnp.zeros_like(speed))
+    flight = jnp.where(agent, l0 / speed, -jnp.inf)
+    target = speed * jnp.max(flight, axis=-1, keepdims=True)
+    grid = jnp.linspace(0.0, 0.8, 17, dtype=dtype)
+    lg = jax.vmap(
+        lambda c: lengths(params, problems, n_seg, branch, jnp.full_like(speed, c))
+    )(grid)  # (G, N, A)
+    reach = lg >= target[None]
+    j = jnp.argmax(reach, axis=0)  # first index reaching (0 if none or already)
+    found = jnp.any(reach, axis=0) & (j > 0) & agent & problems.equal_length[:, None]
+    lo = jnp.where(found, grid[jnp.maximum(j - 1, 0)], 0.0)
+    hi = jnp.where(found, grid[j], 0.0)
+
+    def body(_, carry):
+        lo_, hi_ = carry
+        mid = 0.5 * (lo_ + hi_)
+        short = lengths(params, problems, n_seg, branch, mid) < target
+        return jnp.where(short, mid, lo_), jnp.where(short, hi_, mid)
+
+    lo, hi = jax.lax.fori_loop(0, 4 * cfg.polish_steps, body, (lo, hi))
+    c = jnp.where(found, hi, 0.0)
+    return jax.vmap(_shift_magnitudes)(params, c)
+
+
+def _screen_candidates(problem, cfg: PlanConfig):
+    """Per-vehicle grid screening of single segments (forward only).
+
+    Every vehicle tries a log grid of (start, goal) gains (and, in 3D, a grid of
+    free angles); each candidate is scored by its own constraints on a few
+    samples (curvature/torsion excess, clearance) and its length and energy.
+
+    Returns:
+        ``(log_gains (A, G, 2), angles (A, G, 2), order (A, G))``: the
+        candidates and their ranking, best first.
+    """
+    from .. import PHQuintic, spatial_hermite
+    from ._chain import min_energy_branch, planar_preimage
+
+    a, dim = problem.start.shape
+    dtype = problem.start.dtype
+    ng = 7 if dim == 2 else 5
+    g = jnp.linspace(jnp.log(0.35), jnp.log(3.5), ng, dtype=dtype)
+    g0, g1 = jnp.meshgrid(g, g, indexing="ij")
+    lg = jnp.stack([g0.ravel(), g1.ravel()], -1)  # (Gg, 2)
+    if dim == 3:
+        na = 6
+        ang1 = jnp.linspace(-jnp.pi, jnp.pi, na, endpoint=False, dtype=dtype)
+        d1, d2 = jnp.meshgrid(ang1, ang1, indexing="ij")
+        ang = jnp.stack([d1.ravel(), d2.ravel()], -1)  # (Ga, 2)
+        lg = jnp.repeat(lg, ang.shape[0], axis=0)
+        ang = jnp.tile(ang, (ng * ng, 1))
+    else:
+        ang = jnp.zeros_like(lg)
+    ncand = lg.shape[0]
+    chord = safe_norm(problem.goal - problem.start)  # (A,)
+    p0 = jnp.broadcast_to(problem.start[:, None], (a, ncand, dim))
+    p1 = jnp.broadcast_to(problem.goal[:, None], (a, ncand, dim))
+    d0 = (chord[:, None, None] * jnp.exp(lg[None, :, :1])) * problem.start_direction[
+        :, None
+    ]
+    dd = (chord[:, None, None] * jnp.exp(lg[None, :, 1:])) * problem.goal_direction[
+        :, None
+    ]
+    if dim == 2:
+        br = min_energy_branch(p0, d0, p1, dd, nodes=16)
+        s2 = jnp.where(br < 2, 1.0, -1.0).astype(dtype)
+        s1 = jnp.where(br % 2 == 0, 1.0, -1.0).astype(dtype)
+        curves = PHQuintic.from_preimage(p0, planar_preimage(p0, d0, p1, dd, s1, s2))
+    else:
+        angb = jnp.broadcast_to(ang[None], (a, ncand, 2))
+        curves = spatial_hermite(p0, d0, p1, dd, angles=(angb[..., 0], angb[..., 1]))
+    x, w = np.polynomial.legendre.leggauss(16)
+    t = jnp.asarray(np.concatenate([[0.0], 0.5 * (x + 1.0), [1.0]]), dtype=dtype)
+    w = jnp.asarray(np.concatenate([[0.0], 0.5 * w, [0.0]]), dtype=dtype)
+    pts, kappa, tau, dens = sampled_geometry(curves, t)
+    energy = jnp.sum(dens * w, -1)
+    from .. import arc_length
+
+    length = arc_length(curves)
+    kx = jnp.max(kappa, -1) / (problem.max_curvature[:, None] * 0.97) - 1.0
+    v = jax.nn.relu(kx)
+    if dim == 3:
+        tx = jnp.max(jnp.abs(tau), -1) / (problem.max_torsion[:, None] * 0.97) - 1.0
+        v = v + jax.nn.relu(tx)
+    d_obs = problem_signed_distance(pts, problem, enclose_boxes=cfg.enclose_boxes)
+    clr = jnp.min(d_obs, axis=(-1, -2)) - problem.safety_radius[:, None]
+    v = v + jax.nn.relu(cfg.clearance_slack + 0.2 - clr) / chord[:, None]
+    score = (
+        length / chord[:, None] + cfg.energy_weight * energy * chord[:, None] + 1e3 * v
+    )
+    score = jnp.where(jnp.isfinite(score), score, jnp.inf)
+    order = jnp.argsort(score, axis=-1)
+    return (
+        jnp.broadcast_to(lg, (a, ncand, 2)),
+        jnp.broadcast_to(ang, (a, ncand, 2)),
+        order,
+    )
+
+
+def _initial_params(problem, k_max: int, cfg: PlanConfig, restart: jax.Array, screen):
+    """Single-segment initial parameters for one restart: each vehicle's
+    ``restart``-th best screened candidate (plus seeded noise beyond the grid)."""
+    a, dim = problem.start.shape
+    dtype = problem.start.dtype
+    lg, ang, order = screen
+    ncand = order.shape[-1]
+    rank = restart % ncand
+    pick = order[:, rank]  # (A,)
+    base = jnp.take_along_axis(lg, pick[:, None, None], axis=1)[:, 0]
+    ang0 = jnp.take_along_axis(ang, pick[:, None, None], axis=1)[:, 0]
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), restart)
+    k1, k2 = jax.random.split(key)
+    noisy = restart >= ncand
+    base = base + jnp.where(noisy, cfg.init_spread, 0.0) * jax.random.normal(
+        k1, base.shape, dtype
+    )
+    ang0 = ang0 + jnp.where(noisy, 0.3, 0.0) * jax.random.normal(k2, ang0.shape, dtype)
+    free = jnp.broadcast_to(ang0[:, None, :], (a, k_max, 2))
+    return ChainParams(
+        log_gains=base,
+        node_position=jnp.zeros((a, k_max - 1, dim), dtype=dtype),
+        node_angles=jnp.zeros((a, k_max - 1, dim - 1), dtype=dtype),
+        node_log_magnitude=jnp.zeros((a, k_max - 1), dtype=dtype),
+        free_angles=free,
+    )
+
+
+def _split_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
+    """Chain parameters (capacity ``k_max``) splitting single-segment solutions."""
+    a, dim = problem.start.shape
+    dtype = problem.start.dtype
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 7919), restart)
+    # restart offsets perpendicular to the chord, in a frame built from the data
+    chord = problem.goal - problem.start
+    length = safe_norm(chord)[:, None]
+    e1 = chord / jnp.maximum(length, 1e-30)
+    if dim == 2:
+        perp = jnp.stack([-e1[:, 1], e1[:, 0]], axis=-1)[:, None, :]
+        z = jax.random.normal(key, (a, k_max - 1, 1), dtype=dtype)
+        off = z * perp
+    else:
+        ref = (
+            problem.start_direction
+            - jnp.sum(problem.start_direction * e1, -1)[:, None] * e1
+        )
+        alt = jnp.stack([-e1[:, 1], e1[:, 0], jnp.zeros_like(e1[:, 0])], -1)
+        ok = safe_norm(ref) > 1e-6
+        ref = jnp.where(
+            ok[:, None],
+            ref,
+            alt
+            + jnp.where(
+                (safe_norm(alt) > 1e-6)[:, None],
+                0.0,
+                jnp.asarray([0.0, 0.0, 1.0], dtype),
+            ),
+        )
+        e2 = ref / jnp.maximum(safe_norm(ref), 1e-30)[:, None]
+        e3 = jnp.cross(e1, e2)
+        z = jax.random.normal(key, (a, k_max - 1, 2), dtype=dtype)
+        off = z[..., :1] * e2[:, None] + z[..., 1:] * e3[:, None]
+    scale = jnp.where(restart == 0, 0.0, 0.15) * length[:, None]
+    off = off * scale
+
+    def one(curve, start, goal, lg, n, o, fa):
+        p = chain_params_from_curve(curve, start, goal, lg, n, k_max, o)
+        return dataclasses.replace(p, free_angles=jnp.broadcast_to(fa[:1], (k_max, 2)))
+
+    p = jax.vmap(one)(
+        curves1,
+        problem.start,
+        problem.goal,
+        params1.log_gains,
+        n_seg,
+        off,
+        params1.free_angles,
+    )
+    return _normalised(p, problem)
+
+
+def _dubins_params(problem, n_seg, k_max: int, restart, cfg: PlanConfig):
+    """Planar chain parameters along each vehicle's Dubins path (stage 2).
+
+    The intermediate nodes are the poses at arc lengths ``L j / n`` of the
+    shortest Dubins path for the turning radius ``1.1 / κmax`` (a little wider
+    than the bound: the PH chain must also be curvature-continuous), with node
+    and end derivative magnitudes ``L / n`` (one piece's length), so each segment
+    starts as an interpolant of one ``n``-th of the Dubins path: the right
+    topology for length minimisation. Restarts ``r >= 2`` add seeded offsets
+    across the path.
+    """
+    from ._dubins import _sample_one, _shortest_one
+
+    a, dim = problem.start.shape
+    dtype = problem.start.dtype
+    rho = 1.1 / problem.max_curvature
+    head0 = jnp.arctan2(problem.start_direction[:, 1], problem.start_direction[:, 0])
+    head1 = jnp.arctan2(problem.goal_direction[:, 1], problem.goal_direction[:, 0])
+    st = jnp.concatenate([problem.start, head0[:, None]], -1)
+    gl = jnp.concatenate([problem.goal, head1[:, None]], -1)
+
+    def one(st_, gl_, r_, n_):
+        seg, word = _shortest_one(st_, gl_, r_)
+        total = jnp.sum(seg)
+        frac = jnp.arange(1, k_max, dtype=dtype) / jnp.maximum(n_, 1).astype(dtype)
+        poses = _sample_one(st_, seg, word, r_, total * jnp.clip(frac, 0.0, 1.0))
+        return poses, total
+
+    poses, total = jax.vmap(one)(st, gl, rho, n_seg)
+    chord = jnp.maximum(safe_norm(problem.goal - problem.start), 1e-9)
+    lg = jnp.log(jnp.clip(total / chord, 1e-3, 10.0))
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 104729), restart)
+    normal = jnp.stack([-jnp.sin(poses[..., 2]), jnp.cos(poses[..., 2])], -1)
+    z = jax.random.normal(key, poses.shape[:-1] + (1,), dtype=dtype)
+    off = jnp.where(restart >= 2, 0.1, 0.0) * chord[:, None, None] * z * normal
+    p = ChainParams(
+        log_gains=jnp.stack([lg, lg], -1),
+        node_position=poses[..., :2] + off,
+        node_angles=poses[..., 2:3],
+        node_log_magnitude=jnp.broadcast_to(lg[:, None], (a, k_max - 1)),
+        free_angles=jnp.zeros((a, k_max, 2), dtype=dtype),
+    )
+    return _normalised(p, problem)
+
+
+def _stage2_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
+    """Stage-2 initial parameters: chained vehicles of planar swarms start on
+    their Dubins path at even restarts and split the single-segment solution at
+    odd ones; single-segment vehicles (and 3D) always split."""
+    split = _split_params(curves1, params1, problem, n_seg, k_max, cfg, restart)
+    if problem.start.shape[-1] != 2:
+        return split
+    dub = _dubins_params(problem, n_seg, k_max, restart, cfg)
+    use = (n_seg > 1) & (restart % 2 == 0)
+
+    def pick(x, y):
+        return jnp.where(use.reshape(use.shape + (1,) * (x.ndim - 1)), x, y)
+
+    return jax.tree_util.tree_map(pick, dub, split)
+
+
+def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None):
+    """Solve a batch of swarms (all restarts), polish and project.
+
+    Args:
+        problems: batched :class:`SwarmProblem` ``(N, ...)``; n_seg: ``(N, A)``.
+        init: optional ``(curves1 (N, A), params1 (N, A, ...))`` single-segment
+            solutions to split into chains (stage 2).
+
+    Returns:
+        ``(curves (N, A, K), segm (N, A, K), params (N, A, ...))``.
+    """
+    restarts = jnp.arange(cfg.num_restarts)
+    if init is None:
+        screen = jax.vmap(lambda q: _screen_candidates(q, cfg))(problems)
+
+        def start(q, sc):
+            return jax.vmap(lambda r: _initial_params(q, k_max, cfg, r, sc))(restarts)
+
+        p0 = jax.vmap(start)(problems, screen)
+    else:
+
+        def start(q, k, c1, p1):
+            return jax.vmap(lambda r: _split_params(c1, p1, q, k, k_max, cfg, r))(
+                restarts
+            )
+
+        p0 = jax.vmap(start)(problems, n_seg, init[0], init[1])
+        cfg = dataclasses.replace(cfg, learning_rate=cfg.chain_learning_rate)
+    params, (cost, viol, pen_eq, pen_g2), branch = _optimise(p0, problems, n_seg, cfg)
+    tiny = 1e-9
+    # hard constraints first (sampled), then the equal-arrival residual (the
+    # polish removes small ones), then cost
+    # (a residual beyond ~3% of the chord counts as a violation: too big to polish)
+    # (and a joint's curvature jump beyond ~1% of κmax counts as one too)
+    hard = viol + jax.nn.relu(pen_eq - 1e-3) + jax.nn.relu(pen_g2 - 1e-4)
+    score = cost + 1e3 * pen_eq + jnp.where(hard < tiny, 0.0, 1e6 * (1.0 + hard))
+    score = jnp.where(jnp.isfinite(score), score, jnp.inf)
+    best = jnp.argmin(score, axis=1)  # (N,)
+    rows = jnp.arange(best.shape[0])
+    params = jax.tree_util.tree_map(lambda x: x[rows, best], params)
+    branch = branch[rows, best]
+    params = _polish_lengths(params, problems, n_seg, branch, cfg)
+    scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))
+    params = project_equalities(
+        params, problems, n_seg, branch, scale, cfg.projection_steps
+    )
+
+    def final(p, q, k, b):
+        curves, _ = _vehicle_chains(_physical(p, q), q, k, b)
+        return curves, segment_mask(k, k_max) & q.agent_mask[:, None]
+
+    curves, segm = jax.vmap(final)(params, problems, n_seg, branch)
+    return curves, segm, params
+
+
+def _certify_one(curves, segm, problem, cfg: PlanConfig):
+    return certify(
+        curves,
+        segm,
+        problem,
+        num_samples=cfg.certify_samples,
+        length_tolerance=cfg.length_tolerance,
+        enclose_boxes=cfg.enclose_boxes,
+        continuity_tolerance=cfg.continuity_tolerance,
+    )
+
+
+#: ``jit(vmap(certify))`` over a leading swarm axis (one compile per shape, shared
+#: by both stages and both methods).
+batched_certify = jax.jit(jax.vmap(_certify_one, in_axes=(0, 0, 0, None)))
+
+
+def batched_solver(k_max: int, staged: bool):
+    """``jit`` of :func:`_solve` with capacity ``k_max``; ``staged`` takes the
+    single-segment solutions to split as a fourth argument."""
+    if staged:
+        return jax.jit(lambda q, k, cfg, init: _solve(q, k, cfg, k_max, init))
+    return jax.jit(lambda q, k, cfg: _solve(q, k, cfg, k_max))
