@@ -326,10 +326,17 @@ def test_projection_makes_chains_curvature_continuous_and_equal_length(dim):
     out = jax.tree_util.tree_map(lambda x: x[0], out)
 
     def chains(q):
-        q = ChainParams(**{**vars(q), "node_position": start[:, None] + scale * q.node_position})
+        q = ChainParams(
+            **{**vars(q), "node_position": start[:, None] + scale * q.node_position}
+        )
         return jax.vmap(build_chain)(
-            q, jnp.asarray(start), jnp.asarray(sdir), jnp.asarray(goal),
-            jnp.asarray(gdir), n_seg, branch,
+            q,
+            jnp.asarray(start),
+            jnp.asarray(sdir),
+            jnp.asarray(goal),
+            jnp.asarray(gdir),
+            n_seg,
+            branch,
         )[0]
 
     mask = segment_mask(n_seg, k)

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from phjax import curvature as phjax_curvature
 from phjax.planning import (
     Obstacle,
     PlanConfig,
@@ -20,7 +21,6 @@ from phjax.planning import (
     plan_swarms,
     save_result,
 )
-from phjax import curvature as phjax_curvature
 from phjax.planning._scenario import ScenarioOptions
 
 CFG = PlanConfig(num_steps=300, num_restarts=2, max_segments=1)
@@ -198,8 +198,12 @@ def test_certification_catches_a_curvature_jump_at_a_joint():
         free_angles=jnp.zeros((2, 2)),
     )
     curves, _ = build_chain(
-        p, prob.start[0], prob.start_direction[0], prob.goal[0],
-        prob.goal_direction[0], jnp.asarray(2),
+        p,
+        prob.start[0],
+        prob.start_direction[0],
+        prob.goal[0],
+        prob.goal_direction[0],
+        jnp.asarray(2),
     )
     curves = jax.tree_util.tree_map(lambda x: x[None], curves)
     mask = jnp.ones((1, 2), bool)
