@@ -166,11 +166,17 @@ def _clip_params(p: ChainParams) -> ChainParams:
     )
 
 
-def _per_restart(f):
-    """Lift a per-swarm function ``f(params, problem, n_seg, *per_restart)`` to
-    params ``(N, R, ...)``, problems ``(N, ...)``, ``n_seg`` ``(N, A)``."""
-    inner = jax.vmap(f, in_axes=(0, None, None, 0))
-    return jax.vmap(inner, in_axes=(0, 0, 0, 0))
+def _flatten_restarts(params, problems, n_seg):
+    """``(N, R, ...)`` params and ``(N, ...)`` problems -> one ``N R`` batch axis
+    (one vmap level instead of two: each level re-traces everything beneath)."""
+    nr = params.log_gains.shape[:2]
+    flat = jax.tree_util.tree_map(
+        lambda x: x.reshape((nr[0] * nr[1],) + x.shape[2:]), params
+    )
+    rep = jax.tree_util.tree_map(
+        lambda x: jnp.repeat(x, nr[1], axis=0), (problems, n_seg)
+    )
+    return flat, rep[0], rep[1], nr
 
 
 def _optimise(params, problems, n_seg, cfg: PlanConfig):
@@ -187,16 +193,15 @@ def _optimise(params, problems, n_seg, cfg: PlanConfig):
     """
     sched = optax.cosine_decay_schedule(cfg.learning_rate, cfg.num_steps, alpha=0.05)
     opt = optax.adam(sched)  # elementwise: one optimiser for the whole batch
-    state = opt.init(params)
     n = cfg.num_steps
     dtype = cfg.learning_rate.dtype
     frac = jnp.arange(n, dtype=dtype) / max(n - 1, 1)
     weights = cfg.penalty_start * (cfg.penalty_end / cfg.penalty_start) ** frac
     grad1 = jax.grad(_loss, has_aux=True)
-    grad = _per_restart(lambda p, q, k, wb: grad1(p, q, k, cfg, wb[0], wb[1]))
-    chains = _per_restart(lambda p, q, k, _: _vehicle_chains(_physical(p, q), q, k)[1])
-    nr = params.log_gains.shape[:2]
-    dummy = jnp.zeros(nr, dtype=dtype)
+    params, problems, n_seg, nr = _flatten_restarts(params, problems, n_seg)
+    state = opt.init(params)
+    grad = jax.vmap(lambda p, q, k, w, b: grad1(p, q, k, cfg, w, b), (0, 0, 0, None, 0))
+    chains = jax.vmap(lambda p, q, k: _vehicle_chains(_physical(p, q), q, k)[1])
     # the planar branch is the minimum-energy one at the start of each quarter
     # of the run (frozen in between: no discontinuous switches inside a phase)
     quarters = 4
@@ -204,11 +209,11 @@ def _optimise(params, problems, n_seg, cfg: PlanConfig):
     weights = jnp.pad(weights, (0, per * quarters - n), mode="edge").reshape(
         quarters, per
     )
-    zero = jnp.zeros(nr, dtype=dtype)
+    zero = jnp.zeros(nr[0] * nr[1], dtype=dtype)
 
     def phase(carry, ws):
         p, s, _, _ = carry
-        branch = chains(p, problems, n_seg, dummy)
+        branch = chains(p, problems, n_seg)
         (p, s, terms), _ = jax.lax.scan(
             lambda c, w: step(c, w, branch), (p, s, (zero,) * 4), ws
         )
@@ -216,15 +221,18 @@ def _optimise(params, problems, n_seg, cfg: PlanConfig):
 
     def step(carry, w, branch):
         p, s, _ = carry
-        g, terms = grad(p, problems, n_seg, (jnp.broadcast_to(w, nr), branch))
+        g, terms = grad(p, problems, n_seg, w, branch)
         g = jax.tree_util.tree_map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
         upd, s = opt.update(g, s, p)
         p = _clip_params(optax.apply_updates(p, upd))
         return (p, s, terms), None
 
-    branch0 = chains(params, problems, n_seg, dummy)
+    branch0 = chains(params, problems, n_seg)
     init = (params, state, (zero,) * 4, branch0)
     (params, _, terms, branch), _ = jax.lax.scan(phase, init, weights)
+    params, terms, branch = jax.tree_util.tree_map(
+        lambda x: x.reshape(nr + x.shape[1:]), (params, terms, branch)
+    )
     return params, terms, branch
 
 
@@ -537,10 +545,11 @@ def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None
     params = jax.tree_util.tree_map(lambda x: x[rows, best], params)
     branch = branch[rows, best]
     params = _polish_lengths(params, problems, n_seg, branch, cfg)
-    scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))
-    params = project_equalities(
-        params, problems, n_seg, branch, scale, cfg.projection_steps
-    )
+    if k_max > 1:  # single segments have no joints; the polish equalised lengths
+        scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))
+        params = project_equalities(
+            params, problems, n_seg, branch, scale, cfg.projection_steps
+        )
 
     def final(p, q, k, b):
         curves, _ = _vehicle_chains(_physical(p, q), q, k, b)
