@@ -104,6 +104,7 @@ def run(
     num: int | None = None,
     seed: int = 0,
     energy_weight: float = 0.0,
+    max_segments: int = 3,
 ) -> dict:
     """Plan every pose pair with phjax and compare with the Dubins length.
 
@@ -113,6 +114,8 @@ def run(
         seed: seed of the pose pairs.
         energy_weight: the planner's bending-energy weight; 0 (default) asks for
             the shortest certified path, which is what Dubins measures.
+        max_segments: most PH quintic segments per path (curvature-continuous
+            chains; 1 allows single segments only).
 
     Returns:
         dict of arrays: ``starts``, ``goals`` ``(N, 3)``, ``dubins_length``,
@@ -134,7 +137,9 @@ def run(
         for i, (s, g) in enumerate(zip(starts, goals, strict=True))
     ]
     t0 = time.perf_counter()
-    config = api["PlanConfig"](energy_weight=energy_weight, seed=seed)
+    config = api["PlanConfig"](
+        energy_weight=energy_weight, seed=seed, max_segments=max_segments
+    )
     results = api["plan_swarms"](scenarios, config=config)
     wall = time.perf_counter() - t0
 
@@ -189,6 +194,7 @@ def run(
         wall_s=float(wall),
         seed=seed,
         energy_weight=float(energy_weight),
+        max_segments=int(max_segments),
     )
 
 
@@ -210,6 +216,7 @@ def summary(results: dict) -> dict:
         "wall_s",
         "seed",
         "energy_weight",
+        "max_segments",
     )
     out = {"benchmark": "dubins", "turning_radius": RHO, "box": BOX}
     out.update({k: results[k] for k in keys})
@@ -310,11 +317,18 @@ def main(argv=None) -> int:
     parser.add_argument("--num", type=int, default=None, help="number of pairs")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--energy-weight", type=float, default=0.0)
+    parser.add_argument(
+        "--max-segments", type=int, default=3, help="most PH segments per path"
+    )
     parser.add_argument("--out", default=OUTDIR)
     parser.add_argument("--no-plot", action="store_true")
     args = parser.parse_args(argv)
     results = run(
-        args.quick, num=args.num, seed=args.seed, energy_weight=args.energy_weight
+        args.quick,
+        num=args.num,
+        seed=args.seed,
+        energy_weight=args.energy_weight,
+        max_segments=args.max_segments,
     )
     if not args.no_plot:
         plot(results, args.out)

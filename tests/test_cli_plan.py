@@ -71,6 +71,7 @@ CONTRACT_VEHICLE = {
     "min_clearance",
     "shape",
 }
+EXTRA_VEHICLE = {"curvature_jump"}  # documented extension
 MARGINS = {"curvature", "torsion", "clearance", "separation", "equal_length"}
 
 
@@ -101,7 +102,8 @@ def check_contract(data):
     assert set(data["timing_s"]) == {"compile", "solve"}
     assert data["dimension"] in (2, 3)
     for v in data["vehicles"]:
-        assert set(v) == CONTRACT_VEHICLE
+        assert CONTRACT_VEHICLE <= set(v) <= CONTRACT_VEHICLE | EXTRA_VEHICLE
+        assert v["curvature_jump"] is not None and v["curvature_jump"] >= 0
         assert v["shape"] in ("C", "S", "SS", None)
         assert v["segments"], "at least one segment"
         for seg in v["segments"]:

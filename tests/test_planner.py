@@ -23,6 +23,9 @@ from phjax.planning import (
 )
 from phjax.planning._scenario import ScenarioOptions
 
+#: tests sharing the module's planned swarm run on one xdist worker (one compile)
+_PLANNED = pytest.mark.xdist_group("planned")
+_certify = jax.jit(certify)  # one compile per shape for the repeated checks
 CFG = PlanConfig(num_steps=300, num_restarts=2, max_segments=1)
 CONTRACT = {
     "scenario",
@@ -132,6 +135,7 @@ def _dense_check(scenario, result, n=20001):
 # ------------------------------------------------------------------------ tests
 
 
+@_PLANNED
 def test_feasible_result_passes_independent_dense_check(planned):
     s, r = planned
     assert r.feasible, r.violations
@@ -143,17 +147,18 @@ def test_feasible_result_passes_independent_dense_check(planned):
     assert np.all(r.max_curvature <= 1 / 3)
 
 
+@_PLANNED
 def test_certification_catches_deliberately_violated_bounds(planned):
     s, r = planned
     prob = s.to_problem()
     curves = jax.tree_util.tree_map(jnp.asarray, r.curves)
     mask = jnp.asarray(r.segment_mask)
-    ok = certify(curves, mask, prob)
+    ok = _certify(curves, mask, prob)
     assert bool(ok.feasible)
     # curvature bound below the achieved peak of vehicle A
     tight = float(r.max_curvature[0]) * 0.99
     bad = dataclasses.replace(prob, max_curvature=prob.max_curvature.at[0].set(tight))
-    c = certify(curves, mask, bad)
+    c = _certify(curves, mask, bad)
     assert not bool(c.feasible)
     np.testing.assert_allclose(
         c.curvature_margin[0], tight - r.max_curvature[0], rtol=1e-9
@@ -166,15 +171,15 @@ def test_certification_catches_deliberately_violated_bounds(planned):
         obstacle_lo=prob.obstacle_lo.at[0].set(jnp.asarray(mid - 0.5)),
         obstacle_hi=prob.obstacle_hi.at[0].set(jnp.asarray(mid + 0.5)),
     )
-    c = certify(curves, mask, box)
+    c = _certify(curves, mask, box)
     assert not bool(c.feasible) and float(c.margins[2]) < 0
     # separation: safety radii larger than half the closest approach
     big = dataclasses.replace(prob, safety_radius=prob.safety_radius * 0 + 6.0)
-    c = certify(curves, mask, big)
+    c = _certify(curves, mask, big)
     assert not bool(c.feasible) and float(c.margins[3]) < 0
     # unequal lengths when equal arrival is demanded
     slow = dataclasses.replace(prob, speed=prob.speed.at[0].set(14.0))
-    c = certify(curves, mask, slow)
+    c = _certify(curves, mask, slow)
     assert not bool(c.feasible) and float(c.margins[4]) < -1e-3
 
 
@@ -207,7 +212,7 @@ def test_certification_catches_a_curvature_jump_at_a_joint():
     )
     curves = jax.tree_util.tree_map(lambda x: x[None], curves)
     mask = jnp.ones((1, 2), bool)
-    c = certify(curves, mask, prob)
+    c = _certify(curves, mask, prob)
     k = np.asarray(phjax_curvature(curves, jnp.array([0.0, 1.0])))[0]
     want = abs(k[1, 0] - k[0, 1])  # the magnitude of the signed jump
     assert want > 1e-3
@@ -215,10 +220,11 @@ def test_certification_catches_a_curvature_jump_at_a_joint():
     assert float(c.continuity_margin[0]) < 0 and not bool(c.feasible)
     # the other constraints hold: only the joint fails
     assert float(c.curvature_margin[0]) > 0
-    one = certify(curves[:, :1], mask[:, :1], prob)
+    one = _certify(curves[:, :1], mask[:, :1], prob)
     assert float(one.curvature_jump[0]) == 0.0
 
 
+@_PLANNED
 def test_plan_is_invariant_to_rigid_motion(planned):
     s, r = planned
     rot = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -247,6 +253,7 @@ def test_infeasible_problem_reports_violations():
     np.testing.assert_allclose(r.margins["curvature"], 0.02 - r.max_curvature.max())
 
 
+@_PLANNED
 def test_result_dict_contract_and_atomic_save(planned, tmp_path):
     s, r = planned
     d = r.to_dict()
@@ -269,7 +276,9 @@ def test_result_dict_contract_and_atomic_save(planned, tmp_path):
         "max_torsion",
         "min_clearance",
         "shape",
+        "curvature_jump",
     }
+    assert v["curvature_jump"] == 0.0  # one segment: no joint
     assert len(v["segments"][0]["control_points"]) == 6
     assert v["shape"] in ("C", "S", "SS")
     path = save_result(r, tmp_path / "sub" / "result.json")
@@ -279,11 +288,12 @@ def test_result_dict_contract_and_atomic_save(planned, tmp_path):
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["result.json"]
 
 
+@_PLANNED
 def test_thesis_method_is_certified_by_the_same_certifier(planned):
     s, _ = planned
     r = plan_swarm(s, method="thesis", config=CFG)
     assert r.method == "thesis"
-    ok = certify(
+    ok = _certify(
         jax.tree_util.tree_map(jnp.asarray, r.curves),
         jnp.asarray(r.segment_mask),
         s.to_problem(),
@@ -353,3 +363,42 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
             assert abs(jump) <= 1e-6 / 3
     assert chained >= 1
     assert results[0].length[0] < 0.97 * single[0].length[0]
+
+
+def _solver_gradient(params, prob, cfg):
+    from phjax.planning import _solver
+
+    n_seg = jnp.ones(prob.start.shape[0], jnp.int32)
+    branch = jnp.zeros((prob.start.shape[0], 1), jnp.int32)
+    grad = jax.grad(_solver._loss, has_aux=True)
+    return jax.jit(lambda p, q: grad(p, q, n_seg, cfg, 10.0, branch))(params, prob)
+
+
+@_PLANNED
+def test_float32_certificate_and_solver_gradient_agree_with_float64(planned):
+    """The planner's kernels run in float32 too: the certificate of a plan and
+    the gradient of the solver's objective agree with float64."""
+    from phjax.planning import _solver
+
+    s, r = planned
+    mask = jnp.asarray(r.segment_mask)
+    prob64, cfg64 = s.to_problem(dtype=jnp.float64), CFG.data(jnp.float64)
+    screen = _solver._screen_candidates(prob64, cfg64)
+    params64 = _solver._initial_params(prob64, 1, cfg64, jnp.asarray(0), screen)
+    out = {}
+    for dtype in (jnp.float32, jnp.float64):
+        prob = s.to_problem(dtype=dtype)
+        curves, params = jax.tree_util.tree_map(
+            lambda x, d=dtype: jnp.asarray(x, d), (r.curves, params64)
+        )
+        cert = _certify(curves, mask, prob)
+        g, terms = _solver_gradient(params, prob, CFG.data(dtype))
+        assert cert.margins.dtype == dtype and g.log_gains.dtype == dtype
+        out[dtype] = (cert, g, terms)
+    (c32, g32, t32), (c64, g64, t64) = out[jnp.float32], out[jnp.float64]
+    assert bool(c32.feasible) == bool(c64.feasible)
+    np.testing.assert_allclose(c32.length, c64.length, rtol=1e-5)
+    np.testing.assert_allclose(c32.margins[:4], c64.margins[:4], atol=1e-3)
+    np.testing.assert_allclose(t32[0], t64[0], rtol=1e-4)
+    scale = np.abs(np.asarray(g64.log_gains)).max()
+    np.testing.assert_allclose(g32.log_gains, g64.log_gains, atol=1e-3 * scale)

@@ -1,11 +1,13 @@
-"""C¹ chains of PH quintics through intermediate poses (fixed capacity + mask).
+"""Chains of PH quintics through intermediate poses (fixed capacity + mask).
 
 A vehicle's path is a chain of at most ``K`` PH quintic segments (``K`` static).
 It uses ``n <= K`` of them (``n`` data, per vehicle): nodes ``0..n`` are the start
 pose, ``n - 1`` intermediate poses and the goal pose; segment ``k`` is the Hermite
 interpolant from node ``k`` to node ``k + 1``, so the chain is C¹ in the chained
 parameter (end derivative of segment ``k`` = start derivative of segment
-``k + 1``, the same vector).
+``k + 1``, the same vector). Curvature continuity (G²) at the joints is not
+built in: the solver penalises the jumps (:func:`._costs.joint_curvature_jumps`)
+and projects them to zero (:mod:`._project`), and the certificate checks them.
 
 Node derivative vectors are ``d_j = L0 exp(g_j) u_j`` with ``u_j`` a unit
 direction (heading, climb for intermediate nodes; the poses' directions at the

@@ -17,21 +17,28 @@ Entry points
   ``|κ| <= κmax`` held). :func:`plan_problems` returns the raw batched arrays
   without building per-swarm result objects.
 
-Method ``"gradient"`` (default). Decision variables per vehicle: log
-end-derivative magnitudes (one per end, chord units), spatial free angles
-``(Δ1, Δ2)`` per segment, the planar branch (the minimum-energy one of the four
-at the current iterate; the choice carries no gradient) and, for chains, the
-intermediate poses (position, heading/climb, magnitude). Objective: bending energy
-and length plus penalties (curvature/torsion excess over slightly reduced bounds,
-clearance and separation below the required distance plus a slack, the
-equal-arrival residual) whose weight grows geometrically over the ``num_steps``
-Adam steps (penalty continuation) inside one ``lax.scan``. ``num_restarts``
-seeded initialisations run side by side (vmap); the best (feasible on the
-sampled checks first, then lowest cost) is kept, lengths are equalised exactly by
-a few Newton steps on a common log-gain shift, and the result is certified
-(:func:`phjax.planning._certify.certify`). Swarms that fail with single segments
-are re-solved with ``max_segments`` segments for the offending vehicles
-(intermediate poses, initialised by splitting the single-segment solution).
+Method ``"gradient"`` (default); the kernel is :mod:`._solver`. Decision
+variables per vehicle: log end-derivative magnitudes (one per end, chord units),
+spatial free angles ``(Δ1, Δ2)`` per segment, the planar branch (the
+minimum-energy one of the four at the current iterate; the choice carries no
+gradient) and, for chains, the intermediate poses (position, heading/climb,
+magnitude). Objective: bending energy and length plus penalties (curvature/torsion
+excess over slightly reduced bounds, clearance and separation below the required
+distance plus a slack, the equal-arrival residual, the curvature jumps at the
+joints of chains) whose weight grows geometrically over the ``num_steps`` Adam
+steps (penalty continuation) inside one ``lax.scan``. ``num_restarts`` seeded
+initialisations run side by side; the best (feasible on the sampled checks first,
+then lowest cost) is kept, lengths are equalised by a monotone shift of the log
+magnitudes, chains are projected exactly onto curvature continuity (G²) and equal
+lengths (:mod:`._project`), and the result is certified
+(:func:`phjax.planning._certify.certify`, a separate compiled call).
+
+Stage 2 (chains): the vehicles of swarms that fail with single segments, and
+planar vehicles whose certified single segment is longer than
+``1 + chain_threshold`` times their Dubins length (the lower bound), are re-solved
+with ``max_segments`` segments (intermediate poses initialised along the Dubins
+path or by splitting the single-segment solution); the better certified plan of
+the two stages is kept (for swarms certified in both: the shorter).
 
 Method ``"thesis"``: the thesis' iterative baseline (:mod:`._thesis`), certified by
 the same certifier.
