@@ -196,13 +196,10 @@ def test_clearance_of_straight_path_past_a_ball():
     np.testing.assert_allclose(jnp.min(clr), 3.0 - 1.5 - 1.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-def test_chain_is_c1_through_intermediate_poses(dim):
-    rng = np.random.default_rng(dim)
-    start, goal = np.zeros(dim), np.full(dim, 20.0)
-    sdir = np.eye(dim)[0]
-    gdir = np.eye(dim)[1]
-    p = ChainParams(
+def _random_chain_params(dim, seed):
+    """Random 3-segment chain parameters from (0,..) to (20,..) (unit chord)."""
+    rng = np.random.default_rng(seed)
+    return ChainParams(
         log_gains=jnp.asarray(rng.normal(0, 0.2, 2)),
         node_position=jnp.asarray(
             [np.full(dim, 7.0), np.full(dim, 13.0)] + rng.normal(0, 1, (2, dim))
@@ -211,6 +208,14 @@ def test_chain_is_c1_through_intermediate_poses(dim):
         node_log_magnitude=jnp.asarray(rng.normal(0, 0.2, 2)),
         free_angles=jnp.asarray(rng.normal(0, 1, (3, 2))),
     )
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_chain_is_c1_through_intermediate_poses(dim):
+    start, goal = np.zeros(dim), np.full(dim, 20.0)
+    sdir = np.eye(dim)[0]
+    gdir = np.eye(dim)[1]
+    p = _random_chain_params(dim, dim)
     for n in (1, 2, 3):
         curves, _ = build_chain(
             p,
@@ -253,17 +258,8 @@ def _np_curvature_vector(cp, t):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_end_curvature_vectors_and_joint_jumps_match_oracle(dim):
-    rng = np.random.default_rng(10 + dim)
     start, goal = np.zeros(dim), np.full(dim, 20.0)
-    p = ChainParams(
-        log_gains=jnp.asarray(rng.normal(0, 0.2, 2)),
-        node_position=jnp.asarray(
-            [np.full(dim, 7.0), np.full(dim, 13.0)] + rng.normal(0, 1, (2, dim))
-        ),
-        node_angles=jnp.asarray(rng.normal(0, 0.5, (2, dim - 1))),
-        node_log_magnitude=jnp.asarray(rng.normal(0, 0.2, 2)),
-        free_angles=jnp.asarray(rng.normal(0, 1, (3, 2))),
-    )
+    p = _random_chain_params(dim, 10 + dim)
     curves, _ = build_chain(
         p,
         jnp.asarray(start),

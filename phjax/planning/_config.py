@@ -65,8 +65,10 @@ class PlanConfig:
             curvature continuity at the joints and equal lengths (static).
         enclose_boxes: treat boxes as their enclosing balls (static).
         learning_rate: Adam step size (in log-gain / chord units).
-        chain_learning_rate: Adam step size of the chain stage (intermediate
-            poses couple the segments: smaller steps converge to shorter paths).
+        chain_learning_rate: Adam step size of the chain stage's restarts that
+            start on the Dubins path (planar; near the optimum's topology,
+            smaller steps converge to shorter paths); the other restarts use
+            ``learning_rate``.
         energy_weight: weight of ``Σ E · chord``.
         length_weight: weight of ``Σ L / chord``.
         penalty_start, penalty_end: penalty weight at the first and last step
@@ -99,7 +101,7 @@ class PlanConfig:
     projection_steps: int = 8
     enclose_boxes: bool = False
     learning_rate: float | jax.Array = 0.05
-    chain_learning_rate: float | jax.Array = 0.01
+    chain_learning_rate: float | jax.Array = 0.005
     energy_weight: float | jax.Array = 0.005
     length_weight: float | jax.Array = 1.0
     penalty_start: float | jax.Array = 1.0e3

@@ -44,26 +44,19 @@ __all__ = ["batched_certify", "batched_solver"]
 
 
 def _vehicle_chains(params, problem, n_seg, branch=None):
-    """Chains of all agents of one swarm: curves (A, K), branch (A, K)."""
-    if branch is None:
-        f = lambda p, a, b, c, d, n: build_chain(p, a, b, c, d, n)  # noqa: E731
-        return jax.vmap(f)(
-            params,
-            problem.start,
-            problem.start_direction,
-            problem.goal,
-            problem.goal_direction,
-            n_seg,
-        )
-    return jax.vmap(build_chain)(
+    """Chains of all agents of one swarm: curves (A, K), branch (A, K)
+    (``branch=None``: the minimum-energy planar branch per segment)."""
+    args = (
         params,
         problem.start,
         problem.start_direction,
         problem.goal,
         problem.goal_direction,
         n_seg,
-        branch,
     )
+    if branch is None:
+        return jax.vmap(lambda *a: build_chain(*a))(*args)
+    return jax.vmap(build_chain)(*args, branch)
 
 
 def _chord_scale(problem):
@@ -155,7 +148,12 @@ def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
 
 def _loss(params, problem, n_seg, cfg, weight, branch):
     cost, viol, pen_eq, pen_g2 = _terms(params, problem, n_seg, cfg, branch)
-    return cost + weight * (viol + pen_eq + pen_g2), (cost, viol, pen_eq, pen_g2)
+    # the joints' curvature-jump penalty ramps in with the continuation (from
+    # (start/end)^3 of the others' weight to all of it): matching curvatures
+    # early locks a chain into its initial shape before it is short and
+    # feasible; the final projection removes what is left
+    ramp = (weight / cfg.penalty_end) ** 3
+    return cost + weight * (viol + pen_eq + ramp * pen_g2), (cost, viol, pen_eq, pen_g2)
 
 
 def _clip_params(p: ChainParams) -> ChainParams:
@@ -179,12 +177,13 @@ def _flatten_restarts(params, problems, n_seg):
     return flat, rep[0], rep[1], nr
 
 
-def _optimise(params, problems, n_seg, cfg: PlanConfig):
+def _optimise(params, problems, n_seg, cfg: PlanConfig, lr_scale=None):
     """Adam with geometric penalty continuation over a batch of swarms.
 
     Args:
         params: :class:`ChainParams` with leading axes ``(N, R)`` (swarm, restart).
         problems: batched :class:`SwarmProblem` ``(N, ...)``; n_seg: ``(N, A)``.
+        lr_scale: optional ``(N, R)`` factor on each restart's step size.
 
     Returns:
         ``(params, (cost, violation, equal-length penalty), branch)``: the final
@@ -199,6 +198,7 @@ def _optimise(params, problems, n_seg, cfg: PlanConfig):
     weights = cfg.penalty_start * (cfg.penalty_end / cfg.penalty_start) ** frac
     grad1 = jax.grad(_loss, has_aux=True)
     params, problems, n_seg, nr = _flatten_restarts(params, problems, n_seg)
+    scale = None if lr_scale is None else lr_scale.reshape(-1).astype(dtype)
     state = opt.init(params)
     grad = jax.vmap(lambda p, q, k, w, b: grad1(p, q, k, cfg, w, b), (0, 0, 0, None, 0))
     chains = jax.vmap(lambda p, q, k: _vehicle_chains(_physical(p, q), q, k)[1])
@@ -224,6 +224,10 @@ def _optimise(params, problems, n_seg, cfg: PlanConfig):
         g, terms = grad(p, problems, n_seg, w, branch)
         g = jax.tree_util.tree_map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
         upd, s = opt.update(g, s, p)
+        if scale is not None:  # Adam's step is linear in the learning rate
+            upd = jax.tree_util.tree_map(
+                lambda u: u * scale.reshape((-1,) + (1,) * (u.ndim - 1)), upd
+            )
         p = _clip_params(optax.apply_updates(p, upd))
         return (p, s, terms), None
 
@@ -446,18 +450,19 @@ def _dubins_params(problem, n_seg, k_max: int, restart, cfg: PlanConfig):
     """Planar chain parameters along each vehicle's Dubins path (stage 2).
 
     The intermediate nodes are the poses at arc lengths ``L j / n`` of the
-    shortest Dubins path for the turning radius ``1.1 / κmax`` (a little wider
-    than the bound: the PH chain must also be curvature-continuous), with node
-    and end derivative magnitudes ``L / n`` (one piece's length), so each segment
-    starts as an interpolant of one ``n``-th of the Dubins path: the right
-    topology for length minimisation. Restarts ``r >= 2`` add seeded offsets
-    across the path.
+    shortest Dubins path for a turning radius a little wider than ``1 / κmax``
+    (the PH chain must also be curvature-continuous): ``1.1``, ``1.25`` and
+    ``1.4 / κmax`` for restarts 0, 2 and 4 (then repeating, with seeded offsets
+    across the path from restart 6), with node and end derivative magnitudes
+    ``L / n`` (one piece's length), so each segment starts as an interpolant of
+    one ``n``-th of the Dubins path: the right topology for length minimisation.
     """
     from ._dubins import _sample_one, _shortest_one
 
     a, dim = problem.start.shape
     dtype = problem.start.dtype
-    rho = 1.1 / problem.max_curvature
+    widen = 1.1 + 0.15 * ((restart // 2) % 3)  # restarts 0, 2, 4: 1.1, 1.25, 1.4
+    rho = widen / problem.max_curvature
     head0 = jnp.arctan2(problem.start_direction[:, 1], problem.start_direction[:, 0])
     head1 = jnp.arctan2(problem.goal_direction[:, 1], problem.goal_direction[:, 0])
     st = jnp.concatenate([problem.start, head0[:, None]], -1)
@@ -476,7 +481,7 @@ def _dubins_params(problem, n_seg, k_max: int, restart, cfg: PlanConfig):
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 104729), restart)
     normal = jnp.stack([-jnp.sin(poses[..., 2]), jnp.cos(poses[..., 2])], -1)
     z = jax.random.normal(key, poses.shape[:-1] + (1,), dtype=dtype)
-    off = jnp.where(restart >= 2, 0.1, 0.0) * chord[:, None, None] * z * normal
+    off = jnp.where(restart >= 6, 0.1, 0.0) * chord[:, None, None] * z * normal
     p = ChainParams(
         log_gains=jnp.stack([lg, lg], -1),
         node_position=poses[..., :2] + off,
@@ -530,8 +535,19 @@ def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None
             )
 
         p0 = jax.vmap(start)(problems, n_seg, init[0], init[1])
-        cfg = dataclasses.replace(cfg, learning_rate=cfg.chain_learning_rate)
-    params, (cost, viol, pen_eq, pen_g2), branch = _optimise(p0, problems, n_seg, cfg)
+    lr_scale = None
+    if init is not None and problems.start.shape[-1] == 2:
+        # the Dubins-initialised restarts (even) take the chain stage's smaller
+        # steps: they start near the optimum's topology; the split ones keep
+        # the stage-1 step size (obstacle swarms need the larger moves)
+        dub = (restarts % 2 == 0).astype(problems.start.dtype)
+        ratio = cfg.chain_learning_rate / cfg.learning_rate
+        lr_scale = jnp.broadcast_to(
+            1.0 + dub * (ratio - 1.0), n_seg.shape[:1] + dub.shape
+        )
+    params, (cost, viol, pen_eq, pen_g2), branch = _optimise(
+        p0, problems, n_seg, cfg, lr_scale
+    )
     tiny = 1e-9
     # hard constraints first (sampled), then the equal-arrival residual (the
     # polish removes small ones), then cost
