@@ -287,7 +287,7 @@ def test_end_curvature_vectors_and_joint_jumps_match_oracle(dim):
                 assert np.linalg.norm(want) > 1e-3
 
 
-@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("dim", [3])  # 2D: the planner's chain test checks it
 def test_projection_makes_chains_curvature_continuous_and_equal_length(dim):
     from phjax.planning._project import project_equalities
 

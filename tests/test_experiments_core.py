@@ -4,13 +4,18 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 import phjax as P
 from phjax import demo
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: the thesis check and the demo compute the same interpolants: one worker, one
+#: compile
+_DEMO = pytest.mark.xdist_group("demo")
 
 
+@_DEMO
 def test_thesis_interpolants_reproduce_spec_numbers(tmp_path):
     res = demo.thesis_interpolants()
     sp = res["table_3_1"]
@@ -30,6 +35,7 @@ def test_thesis_interpolants_reproduce_spec_numbers(tmp_path):
         assert set(json.load(f)) == {"table_2_1", "table_3_1"}
 
 
+@_DEMO
 def test_demo_cli(tmp_path, capsys):
     from phjax.cli import main
 

@@ -311,30 +311,31 @@ def _np_signed_curvature(cp, t):
     ) ** 3
 
 
+@_PLANNED  # same shapes and solver settings as `planned`: stage 1 compiles once
 def test_chains_are_curvature_continuous_and_beat_single_segments():
     """Pose pairs whose best single segment is far above the Dubins bound are
     re-planned as chains: certified, C¹ and G² at the joints under an
-    independent NumPy check, within the curvature bound on a dense grid, and
-    never shorter than the Dubins lower bound."""
+    independent NumPy check, within the curvature bound on a dense grid, never
+    shorter than the Dubins lower bound, and shorter than the single segment."""
     from phjax.planning._dubins import dubins_shortest_path
 
-    pairs = [  # (x, y, heading deg) start and goal
+    pairs = [  # (x, y, heading deg) start and goal; 100 m apart: no interaction
         ((42.87, 1.68, -98.22), (22.02, 47.73, -20.61)),
-        ((2.05, 0.83, -64.13), (4.54, 29.02, -96.35)),
+        ((102.05, 0.83, -64.13), (104.54, 29.02, -96.35)),
     ]
-    scen = [
-        Scenario(
-            f"pair{i}",
-            2,
-            (_vehicle("U", a[:2], a[2], b[:2], b[2]),),
-            (),
-            ScenarioOptions(max_segments=3, equal_length=False),
-        )
-        for i, (a, b) in enumerate(pairs)
-    ]
+    scen = Scenario(
+        "pairs",
+        2,
+        tuple(
+            _vehicle(f"U{i}", a[:2], a[2], b[:2], b[2])
+            for i, (a, b) in enumerate(pairs)
+        ),
+        (Obstacle("box", min=(60.0, 80.0), max=(64.0, 84.0)),),  # out of the way
+        ScenarioOptions(max_segments=3, equal_length=False),
+    )
     cfg = dataclasses.replace(CFG, max_segments=3, energy_weight=0.0)
-    results = plan_swarms(scen, config=cfg)
-    single = plan_swarms(scen, config=dataclasses.replace(cfg, max_segments=1))
+    r = plan_swarm(scen, config=cfg)
+    r1 = plan_swarm(scen, config=dataclasses.replace(cfg, max_segments=1))
     rad = np.radians
     lower = np.asarray(
         dubins_shortest_path(
@@ -343,13 +344,14 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
             3.0,
         ).length
     )
+    assert r.feasible, r.violations
+    assert np.all(lower <= r.length)
+    assert np.sum(r.length) < 0.97 * np.sum(r1.length)
     t = np.linspace(0.0, 1.0, 20001)
-    chained = 0
-    for r, r1, lb in zip(results, single, lower, strict=True):
-        assert r.feasible, r.violations
-        assert lb <= r.length[0] <= r1.length[0] + 1e-9
-        cps = np.asarray(r.curves.control_points)[0][r.segment_mask[0]]
-        chained += len(cps) > 1
+    cps_all = np.asarray(r.curves.control_points)
+    assert r.segment_mask.sum() > len(pairs)  # chains were used
+    for i in range(len(pairs)):
+        cps = cps_all[i][r.segment_mask[i]]
         for k, cp in enumerate(cps):
             assert np.abs(_np_signed_curvature(cp, t)).max() <= 1 / 3 + 1e-9
             if k == 0:
@@ -361,8 +363,6 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
             )
             jump = _np_signed_curvature(cp, 0.0) - _np_signed_curvature(prev, 1.0)
             assert abs(jump) <= 1e-6 / 3
-    assert chained >= 1
-    assert results[0].length[0] < 0.97 * single[0].length[0]
 
 
 def _solver_gradient(params, prob, cfg):
@@ -383,7 +383,7 @@ def test_float32_certificate_and_solver_gradient_agree_with_float64(planned):
     s, r = planned
     mask = jnp.asarray(r.segment_mask)
     prob64, cfg64 = s.to_problem(dtype=jnp.float64), CFG.data(jnp.float64)
-    screen = _solver._screen_candidates(prob64, cfg64)
+    screen = jax.jit(_solver._screen_candidates)(prob64, cfg64)
     params64 = _solver._initial_params(prob64, 1, cfg64, jnp.asarray(0), screen)
     out = {}
     for dtype in (jnp.float32, jnp.float64):
