@@ -18,7 +18,6 @@ from phjax.planning import (
     Vehicle,
     certify,
     plan_swarm,
-    plan_swarms,
     save_result,
 )
 from phjax.planning._scenario import ScenarioOptions
@@ -26,7 +25,7 @@ from phjax.planning._scenario import ScenarioOptions
 #: tests sharing the module's planned swarm run on one xdist worker (one compile)
 _PLANNED = pytest.mark.xdist_group("planned")
 _certify = jax.jit(certify)  # one compile per shape for the repeated checks
-CFG = PlanConfig(num_steps=300, num_restarts=2, max_segments=1)
+CFG = PlanConfig(max_segments=1)  # the default solver settings, single segments
 CONTRACT = {
     "scenario",
     "dimension",
@@ -396,7 +395,11 @@ def test_float32_certificate_and_solver_gradient_agree_with_float64(planned):
         assert cert.margins.dtype == dtype and g.log_gains.dtype == dtype
         out[dtype] = (cert, g, terms)
     (c32, g32, t32), (c64, g64, t64) = out[jnp.float32], out[jnp.float64]
-    assert bool(c32.feasible) == bool(c64.feasible)
+    # the inequality verdicts agree; equal length holds to float32's resolution
+    # of the lengths (the default 1e-6 m tolerance is a float64 one)
+    ok = lambda c: bool(np.all(np.asarray(c.margins[:4]) >= 0))  # noqa: E731
+    assert ok(c32) == ok(c64) and bool(c64.feasible)
+    assert abs(float(c32.margins[4])) <= 4 * np.finfo(np.float32).eps * c64.length.max()
     np.testing.assert_allclose(c32.length, c64.length, rtol=1e-5)
     np.testing.assert_allclose(c32.margins[:4], c64.margins[:4], atol=1e-3)
     np.testing.assert_allclose(t32[0], t64[0], rtol=1e-4)

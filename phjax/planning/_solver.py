@@ -82,7 +82,9 @@ def _normalised(params: ChainParams, problem) -> ChainParams:
 
 
 def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
-    """Cost terms of one swarm. Returns (objective parts, curves, branch, segm)."""
+    """Cost terms of one swarm: ``(cost, violation, equal-length penalty,
+    curvature-jump penalty)``, each ``()``; the violation sums the inequality
+    penalties (curvature, torsion, clearance, separation)."""
     curves, branch = _vehicle_chains(_physical(params, problem), problem, n_seg, branch)
     dtype = curves.dtype
     k_max = params.free_angles.shape[-2]
@@ -142,7 +144,8 @@ def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
     )
     viol = jnp.sum(parts)
     # the joints' curvature continuity is an equality, like equal arrival: the
-    # final projection removes small residuals, so it is ranked like pen_eq
+    # final projection removes small residuals, so it is returned (and ranked)
+    # apart from the inequalities
     return cost, viol, pen_eq, pen_g2
 
 
@@ -530,7 +533,7 @@ def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None
     else:
 
         def start(q, k, c1, p1):
-            return jax.vmap(lambda r: _split_params(c1, p1, q, k, k_max, cfg, r))(
+            return jax.vmap(lambda r: _stage2_params(c1, p1, q, k, k_max, cfg, r))(
                 restarts
             )
 
