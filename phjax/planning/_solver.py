@@ -54,9 +54,7 @@ def _vehicle_chains(params, problem, n_seg, branch=None):
         problem.goal_direction,
         n_seg,
     )
-    if branch is None:
-        return jax.vmap(lambda *a: build_chain(*a))(*args)
-    return jax.vmap(build_chain)(*args, branch)
+    return jax.vmap(build_chain)(*args, *(() if branch is None else (branch,)))
 
 
 def _chord_scale(problem):
