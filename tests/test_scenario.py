@@ -199,7 +199,25 @@ CASES = [
     (
         lambda d: d.update(bogus=1),
         "bogus: unknown key (allowed: name, dimension, defaults, vehicles, "
-        "obstacles, options)",
+        "obstacles, options, cameras, popups, target, tracking, mission)",
+    ),
+    (lambda d: d.update(cameras=3), "cameras: expected a table, got int 3"),
+    (
+        lambda d: d.update(cameras={"fov": 60}),
+        "cameras.fov: unknown key (allowed: width, height, fov_deg, focal_px, "
+        "tilt_deg, range_m, z_min, interval_s, pixel_noise, gps_noise, frame)",
+    ),
+    (
+        lambda d: d.update(cameras={"fov_deg": 200}),
+        "cameras.fov_deg: must lie in (0, 180), got 200.0",
+    ),
+    (
+        lambda d: d.update(cameras={"pixel_noise": -1}),
+        "cameras.pixel_noise: must be >= 0, got -1",
+    ),
+    (
+        lambda d: d.update(popups={"kind": "circle"}),
+        "popups: expected an array of tables, got a table",
     ),
     (lambda d: d.pop("name"), "name: missing required key"),
     (lambda d: d.pop("vehicles"), "vehicles: missing required key"),

@@ -1,5 +1,7 @@
 """Swarm path planning: scenarios, the batched gradient planner, certification."""
 
+from ._cameras import CameraConfig as CameraConfig
+from ._cameras import parse_cameras as parse_cameras
 from ._certify import Certificate as Certificate
 from ._certify import certify as certify
 from ._chain import ChainParams as ChainParams
@@ -9,6 +11,7 @@ from ._dubins import dubins_shortest_path as dubins_shortest_path
 from ._dubins import sample_dubins as sample_dubins
 from ._problem import SwarmProblem as SwarmProblem
 from ._scenario import Obstacle as Obstacle
+from ._scenario import SECTION_KEYS as SECTION_KEYS
 from ._scenario import Pose as Pose
 from ._scenario import Scenario as Scenario
 from ._scenario import ScenarioError as ScenarioError

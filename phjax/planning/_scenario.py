@@ -47,6 +47,10 @@ __all__ = [
 
 _BOUND_KEYS = ("max_curvature", "max_torsion", "safety_radius", "speed")
 _TOP_KEYS = ("name", "dimension", "defaults", "vehicles", "obstacles", "options")
+#: Sections read by other parts of phjax (avoidance, tracking, the mission): kept
+#: as parsed tables in :attr:`Scenario.sections` and validated by their readers
+#: (``[cameras]`` eagerly, here: :func:`phjax.planning.parse_cameras`).
+SECTION_KEYS = ("cameras", "popups", "target", "tracking", "mission")
 _VEHICLE_KEYS = ("name", "start", "goal", *_BOUND_KEYS)
 _POSE_KEYS = ("position", "heading_deg", "climb_deg", "direction")
 _OPTION_KEYS = ("equal_length", "enclosing_ball", "max_segments", "seed")
@@ -259,6 +263,9 @@ class Scenario:
         vehicles: tuple of :class:`Vehicle` (at least one).
         obstacles: tuple of :class:`Obstacle`.
         options: :class:`ScenarioOptions`.
+        sections: the other parts' sections (``cameras``, ``popups``,
+            ``target``, ``tracking``, ``mission``) as parsed tables, keyed by
+            name; each is validated by the part that reads it.
     """
 
     name: str
@@ -266,8 +273,10 @@ class Scenario:
     vehicles: tuple[Vehicle, ...]
     obstacles: tuple[Obstacle, ...] = ()
     options: ScenarioOptions = dataclasses.field(default_factory=ScenarioOptions)
+    sections: Mapping = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
+        object.__setattr__(self, "sections", dict(self.sections))
         object.__setattr__(self, "vehicles", tuple(self.vehicles))
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
         if self.dimension not in (2, 3):
@@ -332,6 +341,9 @@ class Scenario:
                 )
         d["obstacles"] = obstacles
         d["options"] = dataclasses.asdict(self.options)
+        for key in SECTION_KEYS:
+            if key in self.sections:
+                d[key] = self.sections[key]
         return d
 
     def to_json(self, *, indent: int | None = 2) -> str:
@@ -743,7 +755,9 @@ def _parse_obstacle(ctx: _Ctx, field: str, x, n: int) -> Obstacle:
 def _parse(data, source: str) -> Scenario:
     ctx = _Ctx(source)
     data = ctx.table("", data)
-    ctx.keys("", data, _TOP_KEYS, required=("name", "dimension", "vehicles"))
+    ctx.keys(
+        "", data, _TOP_KEYS + SECTION_KEYS, required=("name", "dimension", "vehicles")
+    )
     name = ctx.string("name", data["name"])
     n = data["dimension"]
     if isinstance(n, bool) or not isinstance(n, int) or n not in (2, 3):
@@ -816,12 +830,30 @@ def _parse(data, source: str) -> Scenario:
             "options.seed", ro["seed"], minimum=0, maximum=_MAX_SEED
         )
 
+    sections = {}
+    for key in SECTION_KEYS:
+        if key not in data:
+            continue
+        x = data[key]
+        if key == "popups":
+            if not isinstance(x, (list, tuple)) or not all(
+                isinstance(e, Mapping) for e in x
+            ):
+                ctx.fail(key, f"expected an array of tables, got {_describe(x)}")
+        else:
+            ctx.table(key, x)
+        sections[key] = x
+    if "cameras" in sections:
+        from ._cameras import parse_cameras
+
+        parse_cameras(sections["cameras"], source=source)  # eager check
     scenario = Scenario(
         name=name,
         dimension=n,
         vehicles=tuple(vehicles),
         obstacles=obstacles,
         options=ScenarioOptions(**opts),
+        sections=sections,
     )
     _check_geometry(scenario, source)
     return scenario
