@@ -1,0 +1,83 @@
+"""The augmented-Lagrangian minimiser against problems with closed-form optima."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from phjax.planning._auglag import ALConfig, minimize_constrained
+
+
+def _disc(x):  # min |x - (2, 1)|² s.t. |x|² <= 1: x* = (2, 1)/√5, λ* = √5 - 1
+    return (x[0] - 2.0) ** 2 + (x[1] - 1.0) ** 2
+
+
+def _disc_g(x):
+    return jnp.stack([x[0] ** 2 + x[1] ** 2 - 1.0, -x[0] - 10.0])  # 2nd inactive
+
+
+def _circle_h(x):  # min x + y s.t. x² + y² = 2: x* = (-1, -1), ν* = 1/2
+    return jnp.stack([x[0] ** 2 + x[1] ** 2 - 2.0])
+
+
+_solve_disc = jax.jit(
+    jax.vmap(lambda x0: minimize_constrained(_disc, x0, inequality=_disc_g))
+)
+
+
+def test_active_inequality_and_multipliers():
+    x0 = jnp.asarray([[0.0, 0.0], [3.0, -2.0], [-0.5, 4.0]])
+    r = _solve_disc(x0)
+    want = np.array([2.0, 1.0]) / np.sqrt(5.0)
+    np.testing.assert_allclose(r.x, np.broadcast_to(want, (3, 2)), atol=1e-7)
+    np.testing.assert_allclose(r.multipliers[0][:, 0], np.sqrt(5.0) - 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(r.multipliers[0][:, 1], 0.0)  # inactive: λ = 0
+    assert bool(np.all(r.converged)) and float(np.max(r.max_violation)) <= 1e-6
+
+
+def test_vmap_equals_one_by_one():
+    x0 = jnp.asarray([[0.0, 0.0], [3.0, -2.0]])
+    batch = _solve_disc(x0)
+    one = jax.jit(lambda z: minimize_constrained(_disc, z, inequality=_disc_g))
+    for i in range(2):
+        ri = one(x0[i])
+        np.testing.assert_allclose(batch.x[i], ri.x, rtol=1e-9, atol=1e-12)
+
+
+def test_equality_pytree_and_float32():
+    def f(p):
+        return p["a"] + p["b"][0]
+
+    def h(p):
+        return _circle_h(jnp.stack([p["a"], p["b"][0]]))
+
+    for dtype, tol in ((jnp.float64, 1e-7), (jnp.float32, 1e-3)):
+        x0 = {"a": jnp.asarray(0.5, dtype), "b": jnp.asarray([-0.2], dtype)}
+        cfg = ALConfig(tolerance=1e-6 if dtype == jnp.float64 else 1e-4)
+        r = jax.jit(lambda z, c=cfg: minimize_constrained(f, z, equality=h, config=c))(
+            x0
+        )
+        assert r.x["a"].dtype == dtype
+        np.testing.assert_allclose([r.x["a"], r.x["b"][0]], [-1.0, -1.0], atol=tol)
+        np.testing.assert_allclose(r.multipliers[1], [0.5], rtol=10 * tol)
+        assert bool(r.converged)
+
+
+def test_infeasible_reports_its_violation():
+    # x >= 1 and x <= -1 cannot both hold: the least violation is 1 at x = 0
+    r = jax.jit(
+        lambda z: minimize_constrained(
+            lambda x: x[0] ** 2,
+            z,
+            inequality=lambda x: jnp.stack([1.0 - x[0], x[0] + 1.0]),
+            config=ALConfig(outer_steps=8),
+        )
+    )(jnp.asarray([3.0]))
+    assert not bool(r.converged)
+    assert float(r.max_violation) == pytest.approx(1.0, abs=1e-3)
+    assert np.all(np.isfinite(np.asarray(r.x)))
+
+
+def test_config_checks():
+    with pytest.raises(ValueError, match="`inner_steps` must be an int >= 1, got 0"):
+        ALConfig(inner_steps=0)
