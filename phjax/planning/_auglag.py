@@ -132,6 +132,7 @@ def minimize_constrained(
     equality: Callable | None = None,
     config: ALConfig | None = None,
     multipliers=None,
+    has_constraints: bool = False,
 ) -> ALResult:
     """Minimise ``objective(x)`` subject to ``inequality(x) <= 0``, ``equality(x) = 0``.
 
@@ -142,6 +143,8 @@ def minimize_constrained(
         equality: ``x -> (n_h,)``; feasible where every entry is ``0``.
         config: :class:`ALConfig` (``None``: the defaults).
         multipliers: optional warm start ``(λ (n_g,), ν (n_h,))``.
+        has_constraints: ``objective`` returns ``(f, g, h)`` in one call
+            (shared work; ``inequality`` and ``equality`` must then be None).
 
     Returns:
         :class:`ALResult`. Non-finite objective or constraint values count as
@@ -159,28 +162,36 @@ def minimize_constrained(
     dtype = flat0.dtype
     cfg = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), config)
 
-    def f(z):
-        return jnp.asarray(objective(unravel(z)), dtype).reshape(())
+    if has_constraints and (inequality is not None or equality is not None):
+        raise ValueError(
+            "with `has_constraints=True` the objective returns (f, g, h); "
+            "`inequality` and `equality` must be None"
+        )
 
-    def g(z):
-        if inequality is None:
-            return jnp.zeros((0,), dtype)
-        return jnp.asarray(inequality(unravel(z)), dtype).reshape(-1)
+    def fgh(z):
+        x = unravel(z)
+        if has_constraints:
+            fv, gv, hv = objective(x)
+        else:
+            fv = objective(x)
+            gv = jnp.zeros((0,), dtype) if inequality is None else inequality(x)
+            hv = jnp.zeros((0,), dtype) if equality is None else equality(x)
+        return (
+            jnp.asarray(fv, dtype).reshape(()),
+            jnp.asarray(gv, dtype).reshape(-1),
+            jnp.asarray(hv, dtype).reshape(-1),
+        )
 
-    def h(z):
-        if equality is None:
-            return jnp.zeros((0,), dtype)
-        return jnp.asarray(equality(unravel(z)), dtype).reshape(-1)
-
-    n_g, n_h = g(flat0).shape[0], h(flat0).shape[0]
+    _, g_shape, h_shape = jax.eval_shape(fgh, flat0)
+    n_g, n_h = g_shape.shape[0], h_shape.shape[0]
     if multipliers is None:
         lam0, nu0 = jnp.zeros((n_g,), dtype), jnp.zeros((n_h,), dtype)
     else:
         lam0, nu0 = (jnp.asarray(m, dtype).reshape(-1) for m in multipliers)
 
     def lagrangian(z, lam, nu, mu):
-        gz, hz = g(z), h(z)
-        val = f(z) + jnp.sum(nu * hz) + 0.5 * mu * jnp.sum(hz**2)
+        fz, gz, hz = fgh(z)
+        val = fz + jnp.sum(nu * hz) + 0.5 * mu * jnp.sum(hz**2)
         val = val + jnp.sum(jax.nn.relu(lam + mu * gz) ** 2 - lam**2) / (2.0 * mu)
         return jnp.where(jnp.isfinite(val), val, jnp.inf)
 
@@ -216,10 +227,10 @@ def minimize_constrained(
         return z, k
 
     def viol(z):
-        gz, hz = g(z), h(z)
+        fz, gz, hz = fgh(z)
         v = _violation(gz, hz, dtype)
         bad = ~(jnp.all(jnp.isfinite(gz)) & jnp.all(jnp.isfinite(hz)))
-        return jnp.where(bad | ~jnp.isfinite(f(z)), jnp.inf, v)
+        return jnp.where(bad | ~jnp.isfinite(fz), jnp.inf, v), gz, hz
 
     def outer_cond(c):
         _, _, _, _, v, j, _, done = c
@@ -228,8 +239,7 @@ def minimize_constrained(
     def outer_body(c):
         z, lam, nu, mu, v_prev, j, iters, _ = c
         z2, k = inner(z, lam, nu, mu)
-        gz, hz = g(z2), h(z2)
-        v = viol(z2)
+        v, gz, hz = viol(z2)
         lam2 = jax.nn.relu(lam + mu * gz)
         nu2 = nu + mu * hz
         lam2 = jnp.where(jnp.isfinite(lam2), lam2, lam)
@@ -242,14 +252,14 @@ def minimize_constrained(
         done = (v <= cfg.tolerance) & (step <= 1e-6 * scale)
         return z2, lam2, nu2, mu2, v, j + 1, iters + k, done
 
-    v0 = viol(flat0)
+    v0 = viol(flat0)[0]
     init = (flat0, lam0, nu0, cfg.penalty_init, v0, jnp.zeros((), jnp.int32),
             jnp.zeros((), jnp.int32), jnp.asarray(False))
     z, lam, nu, mu, v, _, iters, _ = jax.lax.while_loop(outer_cond, outer_body, init)
-    v = viol(z)
+    v = viol(z)[0]
     return ALResult(
         x=unravel(z),
-        objective=f(z),
+        objective=fgh(z)[0],
         max_violation=v,
         multipliers=(lam, nu),
         penalty=mu,

@@ -26,6 +26,10 @@ _DATA = [
     "init_gain",
     "init_spread",
     "chain_threshold",
+    "refine_tolerance",
+    "refine_curvature_slack",
+    "refine_clearance_slack",
+    "refine_separation_slack",
     "seed",
 ]
 _META = [
@@ -39,6 +43,9 @@ _META = [
     "polish_steps",
     "projection_steps",
     "enclose_boxes",
+    "refine_samples",
+    "refine_outer_steps",
+    "refine_inner_steps",
 ]
 
 
@@ -87,6 +94,18 @@ class PlanConfig:
             ``(1 + chain_threshold)`` times its Dubins length (the lower bound)
             is re-planned as a chain too, and the shorter certified plan kept;
             ``inf`` disables (chains then only replace failing segments).
+        refine_samples: samples per segment (and time samples) of the
+            constrained solve's constraints (static).
+        refine_outer_steps: multiplier updates of the constrained solve after
+            the penalty stage; 0 disables it (static).
+        refine_inner_steps: L-BFGS iterations per multiplier update (static).
+        refine_tolerance: largest sampled violation the constrained solve
+            accepts (relative units: curvature over the bound, distances over
+            the chord scale).
+        refine_curvature_slack, refine_clearance_slack, refine_separation_slack:
+            the constrained solve's tightening of the bounds (relative for
+            curvature and torsion, metres for distances) so that the exact
+            certificate passes between the samples.
         seed: seed of the restarts' random perturbations.
     """
 
@@ -115,6 +134,13 @@ class PlanConfig:
     init_gain: float | jax.Array = 1.2
     init_spread: float | jax.Array = 0.35
     chain_threshold: float | jax.Array = 0.03
+    refine_samples: int = 96
+    refine_outer_steps: int = 12
+    refine_inner_steps: int = 40
+    refine_tolerance: float | jax.Array = 1.0e-7
+    refine_curvature_slack: float | jax.Array = 0.005
+    refine_clearance_slack: float | jax.Array = 0.05
+    refine_separation_slack: float | jax.Array = 0.08
     seed: int | jax.Array = 0
 
     def __post_init__(self):

@@ -56,6 +56,15 @@ _POSE_KEYS = ("position", "heading_deg", "climb_deg", "direction")
 _OPTION_KEYS = ("equal_length", "enclosing_ball", "max_segments", "seed")
 _BALL_KINDS = {2: "circle", 3: "sphere"}
 _MAX_SEED = 2**31 - 1  # the planner's seed is an int32
+#: Largest accepted coordinate magnitude (positions, corners, centres) [m].
+COORDINATE_LIMIT = 1.0e7
+#: Accepted ranges of the per-vehicle bounds (inclusive), in SI units.
+BOUND_RANGES = {
+    "max_curvature": (1.0e-6, 1.0e3),
+    "max_torsion": (1.0e-6, 1.0e3),
+    "safety_radius": (1.0e-3, 1.0e5),
+    "speed": (1.0e-2, 1.0e4),
+}
 
 
 class ScenarioError(ValueError):
@@ -650,17 +659,30 @@ class _Ctx:
                 where = f"{field}." if field else ""
                 self.fail(f"{where}{k}", "missing required key")
 
-    def number(self, field, x, *, positive=False) -> float:
+    def number(self, field, x, *, positive=False, limit=None, bounds=None) -> float:
+        """A finite number; ``limit``: ``|v| <= limit``; ``bounds``: ``lo <= v <= hi``."""
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             self.fail(field, f"expected a number, got {_describe(x)}")
-        v = float(x)
+        try:
+            v = float(x)
+        except OverflowError:
+            v = math.inf
         if not math.isfinite(v):
-            self.fail(field, f"must be finite, got {v}")
+            shown = repr(x) if len(repr(x)) <= 24 else f"{repr(x)[:12]}... ({len(repr(x))} digits)"
+            self.fail(field, f"must be finite, got {shown}")
         if positive and v <= 0:
             self.fail(field, f"must be positive, got {x!r}")
+        if limit is not None and abs(v) > limit:
+            self.fail(field, f"must lie in [-{limit:g}, {limit:g}], got {x!r}")
+        if bounds is not None and not bounds[0] <= v <= bounds[1]:
+            self.fail(field, f"must lie in [{bounds[0]:g}, {bounds[1]:g}], got {x!r}")
         return v
 
-    def vector(self, field, x, n) -> tuple[float, ...]:
+    def bound(self, field, key, x) -> float:
+        """A per-vehicle bound (``max_curvature``, ...) within :data:`BOUND_RANGES`."""
+        return self.number(field, x, positive=True, bounds=BOUND_RANGES[key])
+
+    def vector(self, field, x, n, *, limit=COORDINATE_LIMIT) -> tuple[float, ...]:
         if not isinstance(x, (list, tuple)):
             self.fail(field, f"expected an array of {n} numbers, got {_describe(x)}")
         if len(x) != n:
@@ -668,7 +690,9 @@ class _Ctx:
                 field,
                 f"expected {n} numbers for a {n}D scenario, got {len(x)}",
             )
-        return tuple(self.number(f"{field}[{i}]", e) for i, e in enumerate(x))
+        return tuple(
+            self.number(f"{field}[{i}]", e, limit=limit) for i, e in enumerate(x)
+        )
 
     def boolean(self, field, x) -> bool:
         if not isinstance(x, bool):
@@ -716,7 +740,7 @@ def _parse_pose(ctx: _Ctx, field: str, x, n: int) -> Pose:
             if not -90.0 < c < 90.0:
                 ctx.fail(f"{field}.climb_deg", f"must lie in (-90, 90), got {c}")
         return Pose.from_heading(pos, h, c if n == 3 else None)
-    d = ctx.vector(f"{field}.direction", x["direction"], n)
+    d = ctx.vector(f"{field}.direction", x["direction"], n, limit=None)
     if not any(d):
         ctx.fail(f"{field}.direction", "must be a non-zero vector")
     return Pose.from_direction(pos, d)
@@ -748,7 +772,7 @@ def _parse_obstacle(ctx: _Ctx, field: str, x, n: int) -> Obstacle:
         return Obstacle("box", min=lo, max=hi)
     ctx.keys(field, x, ("kind", "center", "radius"), required=("center", "radius"))
     c = ctx.vector(f"{field}.center", x["center"], n)
-    r = ctx.number(f"{field}.radius", x["radius"], positive=True)
+    r = ctx.number(f"{field}.radius", x["radius"], positive=True, limit=COORDINATE_LIMIT)
     return Obstacle(kind, center=c, radius=r)
 
 
@@ -766,7 +790,7 @@ def _parse(data, source: str) -> Scenario:
     defaults = ctx.table("defaults", data.get("defaults", {}))
     ctx.keys("defaults", defaults, _BOUND_KEYS)
     dvals = {
-        k: ctx.number(f"defaults.{k}", defaults[k], positive=True)
+        k: ctx.bound(f"defaults.{k}", k, defaults[k])
         for k in _BOUND_KEYS
         if k in defaults
     }
@@ -796,7 +820,7 @@ def _parse(data, source: str) -> Scenario:
         vals = {}
         for k in _BOUND_KEYS:
             if k in rv:
-                vals[k] = ctx.number(f"{f}.{k}", rv[k], positive=True)
+                vals[k] = ctx.bound(f"{f}.{k}", k, rv[k])
             elif k in dvals:
                 vals[k] = dvals[k]
             elif k == "max_torsion" and n == 2:

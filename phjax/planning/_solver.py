@@ -21,6 +21,7 @@ import numpy as np
 import optax
 
 from .._numerics import safe_norm
+from ._auglag import ALConfig, minimize_constrained
 from ._certify import certify
 from ._chain import (
     ChainParams,
@@ -509,6 +510,94 @@ def _stage2_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
     return jax.tree_util.tree_map(pick, dub, split)
 
 
+def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
+    """Objective and constraint arrays of one swarm for the constrained solve.
+
+    Returns:
+        ``(cost (), g (n_g,), h (n_h,))``: the solver's cost; inequalities
+        ``g <= 0`` per sample (curvature and torsion excess over the bounds
+        tightened by ``refine_curvature_slack``, clearance and separation short
+        of the required distance plus ``refine_*_slack``, relative to the chord
+        scale) and equalities ``h = 0`` (equal arrival, curvature jumps at the
+        joints). Masked entries are constant (``-1`` or ``0``).
+    """
+    curves, _ = _vehicle_chains(_physical(params, problem), problem, n_seg, branch)
+    dtype = curves.dtype
+    k_max = params.free_angles.shape[-2]
+    agent = problem.agent_mask
+    segm = segment_mask(n_seg, k_max) & agent[:, None]
+    scale = jax.lax.stop_gradient(_chord_scale(problem))
+    m = cfg.refine_samples
+    x, w = np.polynomial.legendre.leggauss(cfg.energy_nodes)
+    tq = jnp.asarray(np.concatenate([np.linspace(0.0, 1.0, m), 0.5 * (x + 1.0)]), dtype)
+    wq = jnp.asarray(np.concatenate([np.zeros(m), 0.5 * w]), dtype)
+    pts, kappa, tau, dens = sampled_geometry(curves, tq)
+    energy = jnp.sum(jnp.where(segm, jnp.sum(dens * wq, -1), 0.0), -1)
+    _, length = chain_lengths(curves, segm)
+    pts, kappa, tau = pts[..., :m, :], kappa[..., :m], tau[..., :m]
+    on = segm[..., None]
+    kscale = 1.0 - cfg.refine_curvature_slack
+    gk = jnp.where(on, kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0,
+                   -1.0)
+    parts = [gk.reshape(-1)]
+    if problem.start.shape[-1] == 3:
+        gt = jnp.abs(tau) / (problem.max_torsion * kscale)[:, None, None] - 1.0
+        parts.append(jnp.where(on, gt, -1.0).reshape(-1))
+    d_obs = problem_signed_distance(pts, problem, enclose_boxes=cfg.enclose_boxes)
+    clr = jnp.min(d_obs, axis=-1) - problem.safety_radius[:, None, None]
+    gc = (cfg.refine_clearance_slack - clr) / scale
+    parts.append(jnp.where(on & jnp.isfinite(clr), gc, -1.0).reshape(-1))
+    a = agent.shape[0]
+    if a > 1:
+        flight = jnp.where(agent, length / problem.speed, 0.0)
+        times = jnp.linspace(0.0, 1.0, cfg.refine_samples, dtype=dtype) * jnp.max(flight)
+        dist, req = separation_distances(curves, segm, problem, times)
+        iu = np.triu_indices(a, 1)
+        d_p, r_p = dist[iu], req[iu]
+        gs = (r_p[:, None] + cfg.refine_separation_slack - d_p) / scale
+        parts.append(jnp.where(jnp.isfinite(d_p), gs, -1.0).reshape(-1))
+    g = jnp.concatenate(parts)
+    resid = equal_length_residual(length, problem.speed, agent)
+    h_eq = jnp.where(problem.equal_length, resid / scale, 0.0)
+    jumps = joint_curvature_jumps(curves, segm) / problem.max_curvature[:, None, None]
+    h = jnp.concatenate([h_eq, jumps.reshape(-1)]) if k_max > 1 else h_eq
+    cost = (
+        cfg.energy_weight * jnp.sum(jnp.where(agent, energy, 0.0)) * scale
+        + cfg.length_weight * jnp.sum(jnp.where(agent, length, 0.0)) / scale
+    )
+    return cost, g, h
+
+
+def _refine(params, problems, n_seg, branch, cfg: PlanConfig):
+    """Constrained solve (augmented Lagrangian, L-BFGS inside) from the penalty
+    solver's iterate, per swarm ``(N, A, ...)``: drives every sampled violation
+    of the tightened constraints below ``refine_tolerance``; each swarm stops at
+    its own tolerance. Returns the parameters and the final violation ``(N,)``."""
+    al = ALConfig(
+        outer_steps=cfg.refine_outer_steps,
+        inner_steps=cfg.refine_inner_steps,
+        tolerance=cfg.refine_tolerance,
+    )
+
+    def one(p, q, k, b):
+        def fgh(x):
+            return _constraints(x, q, k, cfg, b)
+
+        r = minimize_constrained(fgh, p, config=al, has_constraints=True)
+        # keep the start where the solve made it worse (never a NaN iterate)
+        _, g0, h0 = fgh(p)
+        v0 = jnp.maximum(
+            jnp.max(jax.nn.relu(g0), initial=0.0), jnp.max(jnp.abs(h0), initial=0.0)
+        )
+        better = jnp.isfinite(r.max_violation) & (
+            (r.max_violation <= v0) | (r.max_violation <= cfg.refine_tolerance)
+        )
+        out = jax.tree_util.tree_map(lambda x, y: jnp.where(better, x, y), r.x, p)
+        return out, jnp.where(better, r.max_violation, v0), r.iterations
+
+    return jax.vmap(one)(params, problems, n_seg, branch)
+
+
 def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None):
     """Solve a batch of swarms (all restarts), polish and project.
 
@@ -561,6 +650,8 @@ def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None
     rows = jnp.arange(best.shape[0])
     params = jax.tree_util.tree_map(lambda x: x[rows, best], params)
     branch = branch[rows, best]
+    if cfg.refine_outer_steps > 0:
+        params, _, _ = _refine(params, problems, n_seg, branch, cfg)
     params = _polish_lengths(params, problems, n_seg, branch, cfg)
     if k_max > 1:  # single segments have no joints; the polish equalised lengths
         scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))
