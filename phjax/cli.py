@@ -43,9 +43,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _add_cache_flag(parser: argparse.ArgumentParser) -> None:
+    """``--no-cache`` on every verb: JAX's persistent compilation cache is on by
+    default in the user's cache folder (``$PHJAX_CACHE_DIR`` moves it)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub.add_argument(
+                    "--no-cache",
+                    action="store_true",
+                    help="do not use the persistent compilation cache "
+                    "(default: on, in $PHJAX_CACHE_DIR or ~/.cache/phjax/jax)",
+                )
+
+
 def main(argv=None) -> int:
     parser = build_parser()
+    _add_cache_flag(parser)
     args = parser.parse_args(argv)
+    if not getattr(args, "no_cache", False):
+        from .planning._compile import enable_compilation_cache
+
+        enable_compilation_cache()
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

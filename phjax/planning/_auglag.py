@@ -7,8 +7,9 @@ by the Powell–Hestenes–Rockafellar augmented Lagrangian (Nocedal & Wright,
     L(x; λ, ν, μ) = f(x) + Σ_j ν_j h_j + μ/2 Σ_j h_j²
                   + 1/(2μ) Σ_i [max(0, λ_i + μ g_i)² − λ_i²]
 
-Each outer iteration minimises ``L`` over ``x`` by L-BFGS with optax's zoom line
-search (:func:`optax.lbfgs`) until the gradient norm is below
+Each outer iteration minimises ``L`` over ``x`` by L-BFGS (two-loop recursion,
+Nocedal & Wright Algorithm 7.4) with an Armijo backtracking line search until
+the gradient norm is below
 ``inner_tolerance`` or ``inner_steps`` are spent, then updates the multipliers
 ``λ ← max(0, λ + μ g)``, ``ν ← ν + μ h`` and, when the violation did not shrink
 by ``progress``, grows the penalty ``μ``. It stops when the largest violation
@@ -28,7 +29,6 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-import optax
 from jax.flatten_util import ravel_pytree
 
 __all__ = ["ALConfig", "ALResult", "minimize_constrained"]
@@ -88,6 +88,7 @@ class ALConfig:
         "x",
         "objective",
         "max_violation",
+        "initial_violation",
         "multipliers",
         "penalty",
         "iterations",
@@ -103,6 +104,7 @@ class ALResult:
         x: the minimiser (same pytree as ``x0``).
         objective: ``f(x)``, shape ``()``.
         max_violation: ``max(max g⁺, max |h|)`` at ``x``, shape ``()``.
+        initial_violation: the same at ``x0``.
         multipliers: ``(λ (n_g,), ν (n_h,))``.
         penalty: the final ``μ``.
         iterations: L-BFGS iterations spent in total, int32 ``()``.
@@ -112,6 +114,7 @@ class ALResult:
     x: object
     objective: jax.Array
     max_violation: jax.Array
+    initial_violation: jax.Array
     multipliers: tuple
     penalty: jax.Array
     iterations: jax.Array
@@ -189,57 +192,123 @@ def minimize_constrained(
     else:
         lam0, nu0 = (jnp.asarray(m, dtype).reshape(-1) for m in multipliers)
 
-    def lagrangian(z, lam, nu, mu):
+    m_mem = config.memory_size
+
+    def value_aux(z, lam, nu, mu):
         fz, gz, hz = fgh(z)
         val = fz + jnp.sum(nu * hz) + 0.5 * mu * jnp.sum(hz**2)
         val = val + jnp.sum(jax.nn.relu(lam + mu * gz) ** 2 - lam**2) / (2.0 * mu)
-        return jnp.where(jnp.isfinite(val), val, jnp.inf)
-
-    opt = optax.lbfgs(
-        memory_size=config.memory_size,
-        linesearch=optax.scale_by_zoom_linesearch(
-            max_linesearch_steps=config.linesearch_steps
-        ),
-    )
+        ok = jnp.isfinite(val)
+        return jnp.where(ok, val, jnp.inf), (fz, gz, hz)
 
     def inner(z, lam, nu, mu):
-        fn = lambda y: lagrangian(y, lam, nu, mu)  # noqa: E731
-        vg = optax.value_and_grad_from_state(fn)
+        """L-BFGS (two-loop recursion) with Armijo backtracking on ``L``; one
+        gradient and one line-search value trace in the loop (small graphs)."""
+        vg = jax.value_and_grad(value_aux, has_aux=True)
+        n = z.shape[0]
+
+        def direction(grad, s_mem, y_mem, rho, count, head):
+            # newest first: indices head-1, head-2, ... (circular)
+            order = (head - 1 - jnp.arange(m_mem)) % m_mem
+            valid = jnp.arange(m_mem) < count
+
+            def first(q, i):
+                j = order[i]
+                a = jnp.where(valid[i], rho[j] * jnp.dot(s_mem[j], q), 0.0)
+                return q - a * y_mem[j], a
+
+            q, alpha = jax.lax.scan(first, grad, jnp.arange(m_mem))
+            j0 = order[0]
+            yy = jnp.dot(y_mem[j0], y_mem[j0])
+            gamma = jnp.where(count > 0, jnp.dot(s_mem[j0], y_mem[j0]) / jnp.where(
+                yy > 0, yy, 1.0), 1.0)
+            r = gamma * q
+
+            def second(r, i):
+                j = order[m_mem - 1 - i]
+                b = rho[j] * jnp.dot(y_mem[j], r)
+                r = r + jnp.where(valid[m_mem - 1 - i], alpha[m_mem - 1 - i] - b, 0.0) * (
+                    s_mem[j])
+                return r, None
+
+            r, _ = jax.lax.scan(second, r, jnp.arange(m_mem))
+            return -r
 
         def cond(c):
-            _, _, k, gnorm, ok = c
-            return (k < config.inner_steps) & (gnorm > cfg.inner_tolerance) & ok
+            k, gnorm, ok = c[0], c[3], c[4]
+            return (k <= config.inner_steps) & (gnorm > cfg.inner_tolerance) & ok
 
         def body(c):
-            y, s, k, _, _ = c
-            val, grad = vg(y, state=s)
+            # the gradient at the current point is taken here, once per
+            # iteration (one gradient trace); the memory pair of the previous
+            # step is stored with it
+            k, y, _, _, _, y_prev, g_prev, moved, s_mem, y_mem, rho, count, head, _ = c
+            (val, aux), grad = vg(y, lam, nu, mu)
             grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
-            upd, s2 = opt.update(grad, s, y, value=val, grad=grad, value_fn=fn)
-            y2 = optax.apply_updates(y, upd)
-            ok = jnp.all(jnp.isfinite(y2))
-            y2 = jnp.where(ok, y2, y)
-            gnorm = optax.tree.norm(grad)
-            return y2, s2, k + 1, gnorm, ok
+            sv, yv = y - y_prev, grad - g_prev
+            sy = jnp.dot(sv, yv)
+            keep = moved & (sy > 1e-12 * jnp.sqrt(jnp.dot(sv, sv) * jnp.dot(yv, yv)))
+            s_mem = jnp.where(keep, s_mem.at[head].set(sv), s_mem)
+            y_mem = jnp.where(keep, y_mem.at[head].set(yv), y_mem)
+            rho = jnp.where(keep, rho.at[head].set(1.0 / jnp.where(keep, sy, 1.0)), rho)
+            head = jnp.where(keep, (head + 1) % m_mem, head)
+            count = jnp.where(keep, jnp.minimum(count + 1, m_mem), count)
+            gnorm = jnp.sqrt(jnp.dot(grad, grad))
+            d = direction(grad, s_mem, y_mem, rho, count, head)
+            slope = jnp.dot(grad, d)
+            descent = (slope < 0) & (count > 0)
+            d = jnp.where(descent, d, -grad)
+            slope = jnp.where(descent, slope, -jnp.dot(grad, grad))
+            # first try: the quasi-Newton step, or a steepest-descent step of
+            # at most a unit move (the loop halves before each evaluation)
+            t0 = jnp.where(descent, 1.0, jnp.minimum(
+                1.0, 1.0 / jnp.maximum(jnp.max(jnp.abs(d)), 1e-30)))
 
-        init = (z, opt.init(z), jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype),
-                jnp.asarray(True))
-        z, _, k, _, _ = jax.lax.while_loop(cond, body, init)
-        return z, k
+            def ls_cond(lc):
+                j, t, v = lc
+                return (j < config.linesearch_steps) & ~(v <= val + 1e-4 * t * slope)
 
-    def viol(z):
-        fz, gz, hz = fgh(z)
+            def ls_body(lc):
+                j, t, _ = lc
+                t = jnp.where(j == 0, t, 0.5 * t)
+                return j + 1, t, value_aux(y + t * d, lam, nu, mu)[0]
+
+            inf = jnp.asarray(jnp.inf, dtype)
+            _, t, v_new = jax.lax.while_loop(ls_cond, ls_body, (0, t0, inf))
+            accept = (v_new <= val + 1e-4 * t * slope) & (k < config.inner_steps)
+            y2 = jnp.where(accept, y + t * d, y)
+            # no acceptable step even along the steepest descent: stationary
+            ok = accept | descent
+            count = jnp.where(accept, count, 0)
+            return (k + 1, y2, val, jnp.where(ok, gnorm, 0.0), ok, y, grad, accept,
+                    s_mem, y_mem, rho, count, head, aux)
+
+        zeros = jnp.zeros((m_mem, n), dtype)
+        zn = jnp.zeros((n,), dtype)
+        init = (jnp.zeros((), jnp.int32), z, jnp.asarray(jnp.inf, dtype),
+                jnp.asarray(jnp.inf, dtype), jnp.asarray(True), zn, zn,
+                jnp.asarray(False), zeros, zeros, jnp.zeros((m_mem,), dtype),
+                jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), aux0)
+        out = jax.lax.while_loop(cond, body, init)
+        # the last point whose value and gradient were evaluated, and its
+        # (f, g, h): no extra evaluation
+        return out[5], out[0], out[-1]
+
+    def viol(aux):
+        fz, gz, hz = aux
         v = _violation(gz, hz, dtype)
         bad = ~(jnp.all(jnp.isfinite(gz)) & jnp.all(jnp.isfinite(hz)))
-        return jnp.where(bad | ~jnp.isfinite(fz), jnp.inf, v), gz, hz
+        return jnp.where(bad | ~jnp.isfinite(fz), jnp.inf, v)
 
     def outer_cond(c):
-        _, _, _, _, v, j, _, done = c
+        _, _, _, _, v, j, _, done, _ = c
         return (j < config.outer_steps) & ~done
 
     def outer_body(c):
-        z, lam, nu, mu, v_prev, j, iters, _ = c
-        z2, k = inner(z, lam, nu, mu)
-        v, gz, hz = viol(z2)
+        z, lam, nu, mu, v_prev, j, iters, _, _ = c
+        z2, k, aux = inner(z, lam, nu, mu)
+        v = viol(aux)
+        _, gz, hz = aux
         lam2 = jax.nn.relu(lam + mu * gz)
         nu2 = nu + mu * hz
         lam2 = jnp.where(jnp.isfinite(lam2), lam2, lam)
@@ -250,17 +319,20 @@ def minimize_constrained(
         step = jnp.max(jnp.abs(z2 - z), initial=0.0)
         scale = 1.0 + jnp.max(jnp.abs(z2), initial=0.0)
         done = (v <= cfg.tolerance) & (step <= 1e-6 * scale)
-        return z2, lam2, nu2, mu2, v, j + 1, iters + k, done
+        return z2, lam2, nu2, mu2, v, j + 1, iters + k, done, aux[0]
 
-    v0 = viol(flat0)[0]
+    aux0 = fgh(flat0)
+    v0 = viol(aux0)
     init = (flat0, lam0, nu0, cfg.penalty_init, v0, jnp.zeros((), jnp.int32),
-            jnp.zeros((), jnp.int32), jnp.asarray(False))
-    z, lam, nu, mu, v, _, iters, _ = jax.lax.while_loop(outer_cond, outer_body, init)
-    v = viol(z)[0]
+            jnp.zeros((), jnp.int32), jnp.asarray(False), aux0[0])
+    z, lam, nu, mu, v, _, iters, _, fz = jax.lax.while_loop(
+        outer_cond, outer_body, init
+    )
     return ALResult(
         x=unravel(z),
-        objective=fgh(z)[0],
+        objective=fz,
         max_violation=v,
+        initial_violation=v0,
         multipliers=(lam, nu),
         penalty=mu,
         iterations=iters,

@@ -53,6 +53,15 @@ def _configure(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument(
         "--no-figures", action="store_true", help="write result.json only"
     )
+    parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="budget of the escalation ladder: an uncertified plan is retried "
+        "with more restarts, steps and segments while time is left (default 60; "
+        "0 disables)",
+    )
     parser.set_defaults(func=run_plan)
     return parser
 
@@ -124,7 +133,14 @@ def run_plan(args: argparse.Namespace) -> int:
     seed = scenario.options.seed if args.seed is None else args.seed
     if not 0 <= seed < 2**31:
         return _error(f"--seed must lie in [0, 2**31), got {seed}")
-    result = plan_swarm(scenario, method=args.method, config=PlanConfig(seed=seed))
+    if not args.time_limit >= 0:
+        return _error(f"--time-limit must be a number >= 0, got {args.time_limit}")
+    config = PlanConfig(seed=seed, time_limit=args.time_limit)
+
+    def progress(msg):
+        print(f"phjax plan: {msg}", file=sys.stderr, flush=True)
+
+    result = plan_swarm(scenario, method=args.method, config=config, progress=progress)
     path = save_result(result, os.path.join(out, "result.json"))
     if not args.no_figures:
         from ._cli_plots import save_figures

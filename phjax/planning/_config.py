@@ -46,6 +46,7 @@ _META = [
     "refine_samples",
     "refine_outer_steps",
     "refine_inner_steps",
+    "time_limit",
 ]
 
 
@@ -107,6 +108,11 @@ class PlanConfig:
             curvature and torsion, metres for distances) so that the exact
             certificate passes between the samples.
         seed: seed of the restarts' random perturbations.
+        time_limit: wall-clock budget [s] of the escalation ladder: a swarm
+            that fails certification is re-planned at the next level (new
+            seed and wider slacks, more restarts and steps, one more
+            segment) while time is left; ``None``: no escalation (host-side,
+            never traced).
     """
 
     num_steps: int = 400
@@ -142,6 +148,7 @@ class PlanConfig:
     refine_clearance_slack: float | jax.Array = 0.05
     refine_separation_slack: float | jax.Array = 0.08
     seed: int | jax.Array = 0
+    time_limit: float | None = 60.0
 
     def __post_init__(self):
         if not isinstance(self.num_steps, int) or self.num_steps < 1:
@@ -163,6 +170,12 @@ class PlanConfig:
         if not isinstance(self.certify_samples, int) or self.certify_samples < 2:
             raise ValueError(
                 f"`certify_samples` must be an int >= 2, got {self.certify_samples!r}"
+            )
+        if self.time_limit is not None and not (
+            isinstance(self.time_limit, (int, float)) and self.time_limit >= 0
+        ):
+            raise ValueError(
+                f"`time_limit` must be None or a number >= 0, got {self.time_limit!r}"
             )
         for name in ("num_samples", "num_time_samples", "energy_nodes"):
             v = getattr(self, name)

@@ -585,10 +585,7 @@ def _refine(params, problems, n_seg, branch, cfg: PlanConfig):
 
         r = minimize_constrained(fgh, p, config=al, has_constraints=True)
         # keep the start where the solve made it worse (never a NaN iterate)
-        _, g0, h0 = fgh(p)
-        v0 = jnp.maximum(
-            jnp.max(jax.nn.relu(g0), initial=0.0), jnp.max(jnp.abs(h0), initial=0.0)
-        )
+        v0 = r.initial_violation
         better = jnp.isfinite(r.max_violation) & (
             (r.max_violation <= v0) | (r.max_violation <= cfg.refine_tolerance)
         )

@@ -166,6 +166,8 @@ class PlanResult:
         iterations: optimiser steps taken (all stages; thesis: search evaluations).
         timing: ``{"compile": s, "solve": s}``.
         certificate: the raw :class:`Certificate` (NumPy leaves).
+        level, level_label: the escalation level whose plan this is (0,
+            ``"default"``: the first try).
     """
 
     scenario: str
@@ -188,6 +190,8 @@ class PlanResult:
     iterations: int
     timing: dict
     certificate: Certificate | None = None
+    level: int = 0
+    level_label: str = "default"
 
     def to_dict(self) -> dict:
         """The ``result.json`` structure (contract keys plus ``violations`` and
@@ -227,6 +231,7 @@ class PlanResult:
             "timing_s": {k: float(self.timing[k]) for k in ("compile", "solve")},
             "violations": list(self.violations),
             "iterations": int(self.iterations),
+            "escalation": {"level": int(self.level), "label": self.level_label},
         }
 
 
@@ -291,7 +296,8 @@ def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
 
 
 def _result_from_arrays(
-    b, arrays, eq_flags, names, scen_name, dim, method, iterations, timing, tol
+    b, arrays, eq_flags, names, scen_name, dim, method, iterations, timing, tol,
+    level=(0, "default"),
 ) -> PlanResult:
     from .. import PHQuintic, bending_energy, classify_shape
 
@@ -343,6 +349,8 @@ def _result_from_arrays(
         iterations=int(iterations),
         timing=dict(timing),
         certificate=cert,
+        level=level[0],
+        level_label=level[1],
     )
 
 
@@ -372,7 +380,14 @@ def _as_problems(scenarios, names):
             raise TypeError(
                 f"`scenarios[{i}]` must be a Scenario, got {type(s).__name__}"
             )
-    prob = stack_problems(scenarios)
+    from ._compile import bucket_capacity
+
+    # bucketed capacities: scenarios of similar size share compiled code
+    prob = stack_problems(
+        scenarios,
+        agent_capacity=bucket_capacity(max(s.num_vehicles for s in scenarios)),
+        obstacle_capacity=bucket_capacity(max(len(s.obstacles) for s in scenarios)),
+    )
     names = [list(s.vehicle_names) for s in scenarios]
     segs = max(s.options.max_segments for s in scenarios)
     enclose = any(s.options.enclosing_ball for s in scenarios)
@@ -416,7 +431,7 @@ def _plan_arrays(
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
     dtype = prob.start.dtype
     # max_segments is passed as k_max: strip it so that stage 1 compiles once
-    cfg = dataclasses.replace(config, max_segments=None).data(dtype)
+    cfg = dataclasses.replace(config, max_segments=None, time_limit=None).data(dtype)
     nb = prob.start.shape[0]
     ndev = _num_devices(devices)
     n_pad = (-nb) % ndev
@@ -479,27 +494,11 @@ def _plan_arrays(
         cert2 = jax.tree_util.tree_map(cut, cert2)
         feas2 = np.asarray(cert2.feasible)
         # merge: pad stage-1 arrays to K = k_max, take stage 2 where it is better
-        curves_np = jax.tree_util.tree_map(lambda x: np.asarray(x)[:nb], curves)
-
-        def pad_k(x):
-            return np.concatenate([x, np.repeat(x[:, :, -1:], k_max - 1, axis=2)], 2)
-
-        cp = pad_k(curves_np.control_points)
-        pre = pad_k(curves_np.preimage)
-        sm = np.concatenate(
-            [np.asarray(segm)[:nb], np.zeros((nb, a, k_max - 1), bool)], axis=2
-        )
-        cert_np = jax.tree_util.tree_map(lambda x: np.array(x)[:nb], cert)
-        seg_fields = ("segment_max_curvature", "segment_max_torsion", "segment_length")
-        cert_np = dataclasses.replace(
-            cert_np,
-            **{
-                f: np.concatenate(
-                    [getattr(cert_np, f), np.zeros((nb, a, k_max - 1))], axis=2
-                )
-                for f in seg_fields
-            },
-        )
+        base = _padded_segments(_unpadded(curves, segm, cert, nb, 0, {}), k_max)
+        cp = base["curves"].control_points
+        pre = base["curves"].preimage
+        sm = base["segment_mask"]
+        cert_np = base["certificate"]
         for r, b in enumerate(bad):
             if feas[b]:  # both certified: keep the shorter
                 better = feas2[r] and (
@@ -566,6 +565,122 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
     return off
 
 
+_SEGMENT_FIELDS = ("segment_max_curvature", "segment_max_torsion", "segment_length")
+
+
+def _padded_segments(out: dict, k: int) -> dict:
+    """A raw result (``_plan_arrays``' dict) as writable NumPy arrays with the
+    segment axis padded to ``k`` (copies of the last segment, masked off)."""
+    from .. import PHQuintic
+
+    curves = jax.tree_util.tree_map(np.array, out["curves"])
+    segm = np.array(out["segment_mask"])
+    cert = jax.tree_util.tree_map(np.array, out["certificate"])
+    extra = k - segm.shape[-1]
+    if extra <= 0:
+        return dict(out, curves=curves, segment_mask=segm, certificate=cert)
+
+    def pad(x):
+        return np.concatenate([x, np.repeat(x[:, :, -1:], extra, axis=2)], 2)
+
+    curves = PHQuintic(pad(curves.control_points), pad(curves.preimage))
+    segm = np.concatenate([segm, np.zeros(segm.shape[:2] + (extra,), bool)], 2)
+    cert = dataclasses.replace(
+        cert,
+        **{
+            f: np.concatenate(
+                [getattr(cert, f), np.zeros(segm.shape[:2] + (extra,))], axis=2
+            )
+            for f in _SEGMENT_FIELDS
+        },
+    )
+    return dict(out, curves=curves, segment_mask=segm, certificate=cert)
+
+
+def _escalation_levels(config: PlanConfig, k_max: int):
+    """The ladder: ``(label, config, k_max)`` per level, level 0 the defaults."""
+    rep = dataclasses.replace
+    seed = int(config.seed)
+    wide = rep(
+        config,
+        seed=seed + 1,
+        refine_curvature_slack=2.0 * float(config.refine_curvature_slack),
+        refine_clearance_slack=2.0 * float(config.refine_clearance_slack),
+        refine_separation_slack=2.0 * float(config.refine_separation_slack),
+    )
+    more = rep(
+        wide,
+        seed=seed + 2,
+        num_restarts=2 * config.num_restarts,
+        num_steps=(3 * config.num_steps) // 2,
+    )
+    return (
+        ("default", config, k_max),
+        ("reseeded, wider slacks", wide, k_max),
+        ("more restarts and steps", more, k_max),
+        ("one more segment", rep(more, seed=seed + 3), k_max + 1),
+    )
+
+
+def _min_margin(cert, b) -> float:
+    m = np.asarray(cert.margins[b][:4], dtype=float)
+    return float(np.min(np.where(np.isnan(m), -np.inf, m)))
+
+
+def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None):
+    """Plan, then re-plan the swarms that fail certification one level up the
+    ladder (:func:`_escalation_levels`) while ``config.time_limit`` allows.
+
+    Returns ``_plan_arrays``' dict plus ``level`` ``(N,)`` (the level whose plan
+    is kept) and ``levels`` (the labels)."""
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    nb = prob.start.shape[0]
+    levels = _escalation_levels(config, k_max)
+    say(f"planning {nb} swarm(s), level 0 ({levels[0][0]})")
+    out = _plan_arrays(prob, method, config, k_max)
+    say(_progress_line(out, t0))
+    level = np.zeros(nb, np.int32)
+    limit = config.time_limit
+    if method != "gradient" or limit is None:
+        return dict(out, level=level, levels=[levels[0][0]])
+    for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
+        feas = np.asarray(out["certificate"].feasible)
+        todo = np.flatnonzero(~feas)
+        if todo.size == 0 or time.perf_counter() - t0 >= limit:
+            break
+        say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
+        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[todo]), prob)
+        new = _plan_arrays(sub, method, cfg_i, k_i)
+        say(_progress_line(new, t0))
+        k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
+        out, new = _padded_segments(out, k), _padded_segments(new, k)
+        cert_new = new["certificate"]
+        for r, b in enumerate(todo):
+            if cert_new.feasible[r] or _min_margin(cert_new, r) > _min_margin(
+                out["certificate"], b
+            ):
+                out["curves"].control_points[b] = new["curves"].control_points[r]
+                out["curves"].preimage[b] = new["curves"].preimage[r]
+                out["segment_mask"][b] = new["segment_mask"][r]
+                for f in dataclasses.fields(Certificate):
+                    getattr(out["certificate"], f.name)[b] = getattr(cert_new, f.name)[r]
+                level[b] = i
+        out["iterations"] += new["iterations"]
+        for key in out["timing"]:
+            out["timing"][key] += new["timing"][key]
+    return dict(out, level=level, levels=[lv[0] for lv in levels])
+
+
+def _progress_line(out: dict, t0: float) -> str:
+    feas = np.asarray(out["certificate"].feasible)
+    t = out["timing"]
+    return (
+        f"  {int(feas.sum())}/{feas.size} certified (compile {t['compile']:.1f} s, "
+        f"solve {t['solve']:.1f} s; {time.perf_counter() - t0:.1f} s so far)"
+    )
+
+
 def _unpadded(curves, segm, cert, nb, iters, clock) -> dict:
     """The raw batched result with the sharding padding (rows >= nb) removed."""
     cut = lambda x: x[:nb]  # noqa: E731
@@ -579,7 +694,12 @@ def _unpadded(curves, segm, cert, nb, iters, clock) -> dict:
 
 
 def plan_swarms(
-    scenarios, *, method: str = "gradient", config: PlanConfig | None = None, names=None
+    scenarios,
+    *,
+    method: str = "gradient",
+    config: PlanConfig | None = None,
+    names=None,
+    progress=None,
 ) -> list[PlanResult]:
     """Plan many swarms in one jitted, vmapped (and device-sharded) call.
 
@@ -592,10 +712,14 @@ def plan_swarms(
             ``max_segments=None`` takes the scenarios' ``options.max_segments``.
         names: vehicle names when passing a :class:`SwarmProblem` (one list for
             all swarms or one per swarm).
+        progress: optional ``str -> None`` called with a line per stage and
+            escalation level (the CLI prints them).
 
     Returns:
         One :class:`PlanResult` per swarm, in order. ``timing`` is the batch's
-        (shared by all results).
+        (shared by all results). A swarm that fails certification is re-planned
+        up the escalation ladder while ``config.time_limit`` allows;
+        ``PlanResult.level`` says which level's plan was kept.
 
     Raises:
         ValueError: unknown method; TypeError: wrong input type.
@@ -604,7 +728,7 @@ def plan_swarms(
     prob, names, scen_names, dim, segs, enclose = _as_problems(scenarios, names)
     # (options.enclosing_ball: Scenario.to_problem already replaced the boxes)
     k_max = config.max_segments or segs or 1
-    out = _plan_arrays(prob, method, config, k_max)
+    out = _plan_escalating(prob, method, config, k_max, progress)
     arrays = (out["curves"], out["segment_mask"], out["certificate"])
     eq_flags = np.asarray(prob.equal_length)
     tol = float(config.length_tolerance)
@@ -620,13 +744,19 @@ def plan_swarms(
             out["iterations"],
             out["timing"],
             tol,
+            level=(int(out["level"][b]), out["levels"][int(out["level"][b])]),
         )
         for b in range(len(names))
     ]
 
 
 def plan_swarm(
-    scenario, *, method: str = "gradient", config: PlanConfig | None = None, names=None
+    scenario,
+    *,
+    method: str = "gradient",
+    config: PlanConfig | None = None,
+    names=None,
+    progress=None,
 ) -> PlanResult:
     """Plan one swarm: :func:`plan_swarms` on a batch of one.
 
@@ -646,5 +776,7 @@ def plan_swarm(
                 "`scenario` must be one unbatched SwarmProblem (start (A, dim)), got "
                 f"start shape {tuple(scenario.start.shape)}; use plan_swarms"
             )
-        return plan_swarms(scenario, method=method, config=config, names=names)[0]
-    return plan_swarms([scenario], method=method, config=config)[0]
+        return plan_swarms(
+            scenario, method=method, config=config, names=names, progress=progress
+        )[0]
+    return plan_swarms([scenario], method=method, config=config, progress=progress)[0]
