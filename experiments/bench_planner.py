@@ -1,12 +1,17 @@
-"""Planner benchmark: one JSON line.
+"""Planner benchmark at the default configuration (and the ``"fast"`` preset
+beside it): one JSON line.
 
-Latency of one 3-vehicle swarm after compile (thesis-2d, single segments), swarms/s
-and vehicle-plans/s for random swarms of 3, 10 and 50 vehicles in batches (one
-jitted, vmapped call per batch), compile times, and the thesis method in the same
-run. Timings are ``min`` over repeats of ``block_until_ready``-ed calls; each new
-batch shape compiles once (reported under ``compile_s``).
+Measured through the public API as a user calls it (``plan_swarm`` /
+``plan_swarms``: screening, penalty stage, constrained refinement, chains,
+certification and escalation all included):
 
-Usage: python experiments/bench_planner.py [--quick]
+* latency of one 3-vehicle swarm after compile (thesis-2d), p50 over repeats;
+* vehicle-plans/s over one batch of random 3-vehicle planar swarms, with the
+  certified fraction;
+* one 60-vehicle swarm of independent pose pairs, with the certified fraction;
+* compile (first call) times.
+
+Usage: python experiments/bench_planner.py [--quick] [--presets default,fast]
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ import time
 import numpy as np
 
 
-def _random_swarms(rng, num_swarms: int, num_vehicles: int):
+def random_swarms(rng, num_swarms: int, num_vehicles: int):
+    """Random planar 3-vehicle-style swarms: vehicles 6 m apart heading north."""
     from phjax.planning import Pose, Scenario, Vehicle
-    from phjax.planning._scenario import ScenarioOptions, stack_problems
+    from phjax.planning._scenario import ScenarioOptions
 
     out = []
     for b in range(num_swarms):
@@ -42,85 +48,103 @@ def _random_swarms(rng, num_swarms: int, num_vehicles: int):
                     15.0,
                 )
             )
-        out.append(
-            Scenario(f"rand{b}", 2, tuple(vs), (), ScenarioOptions(max_segments=1))
+        out.append(Scenario(f"rand{b}", 2, tuple(vs), (), ScenarioOptions()))
+    return out
+
+
+def independent_pairs(rng, num_vehicles: int):
+    """One scenario of ``num_vehicles`` unrelated pose pairs 40 m long, 60 m
+    apart (no equal arrival): they cannot interact."""
+    from phjax.planning import Pose, Scenario, Vehicle
+    from phjax.planning._scenario import ScenarioOptions
+
+    vs = []
+    for i in range(num_vehicles):
+        x0, y0 = 60.0 * (i % 10), 80.0 * (i // 10)
+        h0 = rng.uniform(0, 360)
+        vs.append(
+            Vehicle(
+                f"V{i + 1}",
+                Pose.from_heading((x0, y0), h0),
+                Pose.from_heading(
+                    (x0 + rng.uniform(-15, 15), y0 + 40.0), rng.uniform(0, 360)
+                ),
+                1 / 3,
+                float("inf"),
+                1.0,
+                15.0,
+            )
         )
-    return stack_problems(out)
+    return Scenario("pairs", 2, tuple(vs), (), ScenarioOptions(equal_length=False))
 
 
-def _time(fn, repeats):
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+def _timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, presets=("default", "fast")) -> dict:
     import jax
 
-    from phjax.planning import PlanConfig, load_scenario, plan_problems
-    from phjax.planning._scenario import stack_problems
+    from phjax.planning import PlanConfig, load_scenario, plan_swarm, plan_swarms
 
-    cfg = PlanConfig(num_steps=150 if quick else 300, num_restarts=2, max_segments=1)
     rng = np.random.default_rng(0)
+    n_batch = 20 if quick else 100
+    n_big = 20 if quick else 60
+    batch = random_swarms(rng, n_batch, 3)
+    big = independent_pairs(rng, n_big)
+    thesis = load_scenario("thesis-2d")
     out = {
         "benchmark": "planner",
         "device": str(jax.devices()[0]),
-        "num_devices": len(jax.devices()),
         "platform": platform.machine(),
         "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
-        "config": {
-            "num_steps": cfg.num_steps,
-            "num_restarts": cfg.num_restarts,
-            "certify_samples": cfg.certify_samples,
-        },
-        "compile_s": {},
-        "latency_3_vehicles_s": {},
-        "swarms_per_s": {},
-        "vehicle_plans_per_s": {},
+        "quick": quick,
     }
-    thesis2d = stack_problems([load_scenario("thesis-2d")])
-    for method in ("gradient", "thesis"):
-        first = plan_problems(thesis2d, method=method, config=cfg)
-        out["compile_s"][f"{method}_thesis2d"] = first["timing"]["compile"]
-        out["latency_3_vehicles_s"][method] = _time(
-            lambda m=method: plan_problems(thesis2d, method=m, config=cfg), 3
+    for name in presets:
+        cfg = PlanConfig.preset(name)
+        rec = {}
+        r, dt = _timed(lambda c=cfg: plan_swarm(thesis, config=c))
+        rec["thesis2d_first_call_s"] = dt
+        rec["thesis2d_feasible"] = bool(r.feasible)
+        rec["thesis2d_length_m"] = float(np.max(r.length))
+        times = [_timed(lambda c=cfg: plan_swarm(thesis, config=c))[1] for _ in range(3)]
+        rec["latency_3_vehicles_p50_s"] = float(np.median(times))
+        rs, dt = _timed(lambda c=cfg: plan_swarms(batch, config=c))
+        rec["batch_first_call_s"] = dt
+        rs, dt = _timed(lambda c=cfg: plan_swarms(batch, config=c))
+        rec["batch_swarms"] = n_batch
+        rec["vehicle_plans_per_s"] = 3 * n_batch / dt
+        rec["batch_certified_fraction"] = float(np.mean([x.feasible for x in rs]))
+        rb, dt = _timed(lambda c=cfg: plan_swarm(big, config=c))
+        rb, dt = _timed(lambda c=cfg: plan_swarm(big, config=c))
+        rec[f"swarm_{n_big}_vehicles_s"] = dt
+        m = rb.certificate
+        ok = (
+            (m.curvature_margin[:n_big] >= 0)
+            & (m.clearance_margin[:n_big] >= 0)
+            & (m.continuity_margin[:n_big] >= 0)
         )
-        out[f"thesis2d_{method}_feasible"] = bool(first["certificate"].feasible[0])
-    sizes = (
-        {3: [1, 100], 10: [10]}
-        if quick
-        else {3: [1, 10, 100, 1000, 10000], 10: [1, 10, 100, 1000], 50: [1, 10, 100]}
-    )
-    for nv, batches in sizes.items():
-        for nb in batches:
-            prob = _random_swarms(rng, nb, nv)
-            for method in ("gradient", "thesis"):
-                first = plan_problems(prob, method=method, config=cfg)
-                key = f"{method}_{nv}x{nb}"
-                out["compile_s"][key] = first["timing"]["compile"]
-                dt = _time(
-                    lambda p=prob, m=method: plan_problems(p, method=m, config=cfg),
-                    1 if nb * nv >= 1000 else 2,
-                )
-                out["swarms_per_s"][key] = nb / dt
-                out["vehicle_plans_per_s"][key] = nb * nv / dt
-                out.setdefault("feasible_fraction", {})[key] = float(
-                    np.mean(np.asarray(first["certificate"].feasible))
-                )
+        rec[f"swarm_{n_big}_vehicles_certified_fraction"] = float(np.mean(ok))
+        out[name] = rec
     return out
 
 
 def main(argv=None) -> int:
     import jax
 
+    from phjax.planning._compile import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--presets", default="default,fast")
+    ap.add_argument("--no-cache", action="store_true")
     args = ap.parse_args(argv)
-    print(json.dumps(run(quick=args.quick)))
+    if not args.no_cache:
+        enable_compilation_cache()
+    print(json.dumps(run(quick=args.quick, presets=tuple(args.presets.split(",")))))
     return 0
 
 

@@ -125,10 +125,15 @@ def test_crlb_batched_float32_and_jit():
     qs = q + np.random.default_rng(1).normal(size=(5, 3)) * 20
     C = triangulation_crlb(qs, c, position_sigma=1.0, bearing_sigma=2e-3)
     loop = [triangulation_crlb(x, c, position_sigma=1.0, bearing_sigma=2e-3) for x in qs]
-    np.testing.assert_allclose(np.asarray(C), np.stack(loop), rtol=1e-13)
+    # batched / compiled code may sum in another order: a few ulps times the
+    # condition number of the inverted information, relative to |C|
+    tol = (16 * np.finfo(np.float64).eps * np.linalg.cond(np.asarray(C))
+           * np.max(np.abs(np.asarray(C)), axis=(-1, -2)))[:, None, None]
+    tol = np.broadcast_to(tol, np.shape(C))
+    np.testing.assert_array_less(np.abs(np.asarray(C) - np.stack(loop)), tol)
     Cj = jax.jit(lambda a, b: triangulation_crlb(a, b, position_sigma=1.0,
                                                  bearing_sigma=2e-3))(qs, c)
-    np.testing.assert_allclose(np.asarray(Cj), np.asarray(C), rtol=1e-13)
+    np.testing.assert_array_less(np.abs(np.asarray(Cj) - np.asarray(C)), tol)
     C32 = triangulation_crlb(qs.astype(np.float32), c.astype(np.float32),
                              position_sigma=1.0, bearing_sigma=2e-3)
     assert C32.dtype == np.float32

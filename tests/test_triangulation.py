@@ -320,12 +320,16 @@ def test_jit_vmap_eager_and_float32():
                                            bearing_sigma=2e-3))(ch, dh)
     loop = [triangulate(a, b, position_sigma=1.0, bearing_sigma=2e-3)
             for a, b in zip(ch, dh, strict=True)]
+    # compiled, batched and eager code may sum in another order: allow a few
+    # ulps scaled by the problem's condition number, relative to each
+    # quantity's magnitude (measured: <= 2 eps cond on the covariance)
+    cond = float(np.max(np.asarray(eager.condition)))
     for field in ("estimate", "covariance", "chi2", "condition"):
         e = np.asarray(getattr(eager, field))
-        np.testing.assert_allclose(np.asarray(getattr(jitted, field)), e, rtol=1e-12)
-        np.testing.assert_allclose(np.asarray(getattr(vm, field)), e, rtol=1e-12)
-        np.testing.assert_allclose(np.stack([getattr(x, field) for x in loop]), e,
-                                   rtol=1e-12)
+        atol = 16 * np.finfo(np.float64).eps * cond * np.max(np.abs(e))
+        for got in (getattr(jitted, field), getattr(vm, field),
+                    np.stack([getattr(x, field) for x in loop])):
+            np.testing.assert_allclose(np.asarray(got), e, rtol=0, atol=atol)
     r32 = triangulate(ch.astype(np.float32), dh.astype(np.float32),
                       position_sigma=np.float32(1.0), bearing_sigma=np.float32(2e-3))
     for leaf in (r32.estimate, r32.covariance, r32.chi2, r32.condition, r32.ranges):

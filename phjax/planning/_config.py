@@ -182,6 +182,33 @@ class PlanConfig:
             if not isinstance(v, int) or v < 2:
                 raise ValueError(f"`{name}` must be an int >= 2, got {v!r}")
 
+    @classmethod
+    def preset(cls, name: str, **overrides) -> PlanConfig:
+        """A named configuration: ``"default"`` (the defaults) or ``"fast"``
+        (single segments, 2 restarts, 150 penalty steps, a shorter constrained
+        refinement and no escalation: for throughput when the scenarios are
+        easy; check ``feasible``).
+
+        Raises:
+            ValueError: for an unknown name.
+        """
+        presets = {
+            "default": {},
+            "fast": dict(
+                num_steps=150,
+                num_restarts=2,
+                max_segments=1,
+                refine_outer_steps=6,
+                refine_inner_steps=25,
+                time_limit=None,
+            ),
+        }
+        if name not in presets:
+            raise ValueError(
+                f"`name` must be one of {sorted(presets)}, got {name!r}"
+            )
+        return cls(**{**presets[name], **overrides})
+
     def data(self, dtype) -> PlanConfig:
         """Copy with the data fields as arrays of ``dtype`` (seed as int32)."""
         kw = {}

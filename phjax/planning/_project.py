@@ -48,7 +48,7 @@ def project_equalities(
             (node positions in units of ``scale`` relative to the start).
         problems: batched :class:`SwarmProblem` ``(N, ...)``.
         n_seg: ``(N, A)`` segments in use; branch: ``(N, A, K)`` planar branches.
-        scale: ``(N,)`` the chord scale of the normalisation.
+        scale: ``(N, A)`` each vehicle's chord scale of the normalisation.
         num_steps: static number of Levenberg–Marquardt steps (the loop runs
             outside the ``vmap`` over swarms and vehicles).
 
@@ -69,7 +69,7 @@ def project_equalities(
         branch=branch,
         agent=agent,
         kmax=problems.max_curvature,
-        scale=jnp.broadcast_to(scale[:, None], (nb, na)),
+        scale=jnp.broadcast_to(scale, (nb, na)),
         chord=jnp.maximum(safe_norm(problems.goal - problems.start), 1e-30),
         need=agent & problems.equal_length[:, None],
     )

@@ -59,9 +59,15 @@ def _vehicle_chains(params, problem, n_seg, branch=None):
 
 
 def _chord_scale(problem):
+    """Each vehicle's length unit ``(A,)``: its chord (1 for padding). Per
+    vehicle, so that a vehicle's problem does not depend on the others'."""
     chord = safe_norm(problem.goal - problem.start)
-    a = problem.agent_mask
-    return jnp.sum(jnp.where(a, chord, 0.0)) / jnp.maximum(jnp.sum(a), 1)
+    return jnp.where(problem.agent_mask, jnp.maximum(chord, 1e-9), 1.0)
+
+
+def _pair_scale(scale):
+    """Length unit of a pair ``(A, A)``: the mean of the two vehicles'."""
+    return 0.5 * (scale[:, None] + scale[None, :])
 
 
 def _physical(params: ChainParams, problem) -> ChainParams:
@@ -69,21 +75,29 @@ def _physical(params: ChainParams, problem) -> ChainParams:
     scale = jax.lax.stop_gradient(_chord_scale(problem))
     return dataclasses.replace(
         params,
-        node_position=problem.start[:, None, :] + scale * params.node_position,
+        node_position=problem.start[:, None, :]
+        + scale[:, None, None] * params.node_position,
     )
 
 
 def _normalised(params: ChainParams, problem) -> ChainParams:
-    scale = _chord_scale(problem)
+    scale = _chord_scale(problem)[:, None, None]
     return dataclasses.replace(
         params, node_position=(params.node_position - problem.start[:, None, :]) / scale
     )
 
 
-def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
-    """Cost terms of one swarm: ``(cost, violation, equal-length penalty,
-    curvature-jump penalty)``, each ``()``; the violation sums the inequality
-    penalties (curvature, torsion, clearance, separation)."""
+def _cost(energy, length, agent, scale, cfg):
+    """``Σ_i (w_E E_i c_i + w_L L_i / c_i)`` with ``c_i`` the vehicle's chord."""
+    per = cfg.energy_weight * energy * scale + cfg.length_weight * length / scale
+    return jnp.sum(jnp.where(agent, per, 0.0))
+
+
+def _vehicle_terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
+    """Cost terms of one swarm per vehicle: ``(cost, violation, equal-length
+    penalty, curvature-jump penalty)``, each ``(A,)`` (0 for padding); the
+    violation sums the inequality penalties (curvature, torsion, clearance and
+    half of each separation pair's)."""
     curves, branch = _vehicle_chains(_physical(params, problem), problem, n_seg, branch)
     dtype = curves.dtype
     k_max = params.free_angles.shape[-2]
@@ -111,7 +125,9 @@ def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
     clr = jnp.min(d_obs, axis=-1) - problem.safety_radius[:, None, None]
     clr = jnp.where(segm[..., None], clr, jnp.inf)
     pc = jnp.where(
-        jnp.isfinite(clr), jax.nn.relu(cfg.clearance_slack - clr) / scale, 0.0
+        jnp.isfinite(clr),
+        jax.nn.relu(cfg.clearance_slack - clr) / scale[:, None, None],
+        0.0,
     )
     pen_clear = jnp.sum(pc**2, axis=(-1, -2))
     flight = jnp.where(agent, length / problem.speed, 0.0)
@@ -120,32 +136,67 @@ def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
     dist, req = separation_distances(curves, segm, problem, times)
     ps = jnp.where(
         jnp.isfinite(dist),
-        jax.nn.relu(req[..., None] + cfg.separation_slack - dist) / scale,
+        jax.nn.relu(req[..., None] + cfg.separation_slack - dist)
+        / _pair_scale(scale)[..., None],
         0.0,
     )
-    pen_sep = 0.5 * jnp.sum(ps**2)
+    pen_sep = 0.5 * jnp.sum(ps**2, axis=(-1, -2))
     # curvature continuity (G²) at the joints of chains, relative to κmax
     jumps = joint_curvature_jumps(curves, segm) / problem.max_curvature[:, None, None]
-    pen_g2 = cfg.continuity_weight * jnp.sum(jumps**2)
+    pen_g2 = cfg.continuity_weight * jnp.sum(jumps**2, axis=(-1, -2))
     resid = equal_length_residual(length, problem.speed, agent)
-    pen_eq = jnp.where(problem.equal_length, jnp.sum((resid / scale) ** 2), 0.0)
-    cost = (
-        cfg.energy_weight * jnp.sum(jnp.where(agent, energy, 0.0)) * scale
-        + cfg.length_weight * jnp.sum(jnp.where(agent, length, 0.0)) / scale
-    )
-    parts = jnp.stack(
-        [
-            jnp.sum(jnp.where(agent, ck, 0.0)),
-            jnp.sum(jnp.where(agent, tk, 0.0)),
-            jnp.sum(pen_clear),
-            pen_sep,
-        ]
-    )
-    viol = jnp.sum(parts)
+    pen_eq = jnp.where(problem.equal_length, (resid / scale) ** 2, 0.0)
+    per = cfg.energy_weight * energy * scale + cfg.length_weight * length / scale
+    viol = ck + tk + pen_clear + pen_sep
     # the joints' curvature continuity is an equality, like equal arrival: the
     # final projection removes small residuals, so it is returned (and ranked)
     # apart from the inequalities
-    return cost, viol, pen_eq, pen_g2
+    return tuple(jnp.where(agent, x, 0.0) for x in (per, viol, pen_eq, pen_g2))
+
+
+def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
+    """:func:`_vehicle_terms` summed over the swarm: four ``()`` terms."""
+    return tuple(jnp.sum(x) for x in _vehicle_terms(params, problem, n_seg, cfg, branch))
+
+
+def _rank_score(cost, viol, pen_eq, pen_g2):
+    """Restart ranking (lower is better): hard constraints first (sampled),
+    then the equal-arrival residual (the polish removes small ones), then cost.
+    A residual beyond ~3% of the chord, or a joint's curvature jump beyond ~1%
+    of κmax, counts as a violation (too big to polish or project)."""
+    hard = viol + jax.nn.relu(pen_eq - 1e-3) + jax.nn.relu(pen_g2 - 1e-4)
+    score = cost + 1e3 * pen_eq + jnp.where(hard < 1e-9, 0.0, 1e6 * (1.0 + hard))
+    return jnp.where(jnp.isfinite(score), score, jnp.inf)
+
+
+def _independent(params, problems, n_seg, branch):
+    """``(N, A)`` bool: vehicles that cannot interact with any other — not
+    coupled by equal arrival, and the union over restarts of their control
+    polygons' bounding boxes (which contain the curves) stays farther than the
+    sum of safety radii from every other vehicle's."""
+
+    def boxes(p, q, k, b):
+        curves, _ = _vehicle_chains(_physical(p, q), q, k, b)
+        k_max = p.free_angles.shape[-2]
+        on = segment_mask(k, k_max)[:, :, None, None]
+        cp = curves.control_points  # (A, K, 6, dim)
+        lo = jnp.min(jnp.where(on, cp, jnp.inf), axis=(1, 2))
+        hi = jnp.max(jnp.where(on, cp, -jnp.inf), axis=(1, 2))
+        return lo, hi
+
+    lo, hi = jax.vmap(jax.vmap(boxes, (0, None, None, 0)))(
+        params, problems, n_seg, branch
+    )  # (N, R, A, dim)
+    lo, hi = jnp.min(lo, axis=1), jnp.max(hi, axis=1)
+    rs = problems.safety_radius
+    gap = jnp.maximum(lo[:, :, None] - hi[:, None, :], lo[:, None, :] - hi[:, :, None])
+    apart = jnp.max(gap, axis=-1) > rs[:, :, None] + rs[:, None, :]  # (N, A, A)
+    agent = problems.agent_mask
+    pair = agent[:, :, None] & agent[:, None, :]
+    eye = jnp.eye(agent.shape[-1], dtype=bool)
+    alone = jnp.all(apart | ~pair | eye, axis=-1)
+    coupled = problems.equal_length[:, None] & (jnp.sum(agent, -1) > 1)[:, None]
+    return alone & ~coupled & agent
 
 
 def _loss(params, problem, n_seg, cfg, weight, branch):
@@ -545,7 +596,7 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
         parts.append(jnp.where(on, gt, -1.0).reshape(-1))
     d_obs = problem_signed_distance(pts, problem, enclose_boxes=cfg.enclose_boxes)
     clr = jnp.min(d_obs, axis=-1) - problem.safety_radius[:, None, None]
-    gc = (cfg.refine_clearance_slack - clr) / scale
+    gc = (cfg.refine_clearance_slack - clr) / scale[:, None, None]
     parts.append(jnp.where(on & jnp.isfinite(clr), gc, -1.0).reshape(-1))
     a = agent.shape[0]
     if a > 1:
@@ -554,17 +605,16 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
         dist, req = separation_distances(curves, segm, problem, times)
         iu = np.triu_indices(a, 1)
         d_p, r_p = dist[iu], req[iu]
-        gs = (r_p[:, None] + cfg.refine_separation_slack - d_p) / scale
+        gs = (r_p[:, None] + cfg.refine_separation_slack - d_p) / _pair_scale(scale)[
+            iu
+        ][:, None]
         parts.append(jnp.where(jnp.isfinite(d_p), gs, -1.0).reshape(-1))
     g = jnp.concatenate(parts)
     resid = equal_length_residual(length, problem.speed, agent)
     h_eq = jnp.where(problem.equal_length, resid / scale, 0.0)
     jumps = joint_curvature_jumps(curves, segm) / problem.max_curvature[:, None, None]
     h = jnp.concatenate([h_eq, jumps.reshape(-1)]) if k_max > 1 else h_eq
-    cost = (
-        cfg.energy_weight * jnp.sum(jnp.where(agent, energy, 0.0)) * scale
-        + cfg.length_weight * jnp.sum(jnp.where(agent, length, 0.0)) / scale
-    )
+    cost = _cost(energy, length, agent, scale, cfg)
     return cost, g, h
 
 
@@ -632,26 +682,26 @@ def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None
         lr_scale = jnp.broadcast_to(
             1.0 + dub * (ratio - 1.0), n_seg.shape[:1] + dub.shape
         )
-    params, (cost, viol, pen_eq, pen_g2), branch = _optimise(
-        p0, problems, n_seg, cfg, lr_scale
-    )
-    tiny = 1e-9
-    # hard constraints first (sampled), then the equal-arrival residual (the
-    # polish removes small ones), then cost
-    # (a residual beyond ~3% of the chord counts as a violation: too big to polish)
-    # (and a joint's curvature jump beyond ~1% of κmax counts as one too)
-    hard = viol + jax.nn.relu(pen_eq - 1e-3) + jax.nn.relu(pen_g2 - 1e-4)
-    score = cost + 1e3 * pen_eq + jnp.where(hard < tiny, 0.0, 1e6 * (1.0 + hard))
-    score = jnp.where(jnp.isfinite(score), score, jnp.inf)
-    best = jnp.argmin(score, axis=1)  # (N,)
-    rows = jnp.arange(best.shape[0])
-    params = jax.tree_util.tree_map(lambda x: x[rows, best], params)
-    branch = branch[rows, best]
+    params, _, branch = _optimise(p0, problems, n_seg, cfg, lr_scale)
+    # restart selection: per swarm, except for vehicles that cannot interact
+    # with any other (their own best restart: a vehicle's plan does not depend
+    # on unrelated vehicles sharing its scenario)
+    veh = jax.vmap(
+        jax.vmap(lambda p, q, k, b: _vehicle_terms(p, q, k, cfg, b), (0, None, None, 0))
+    )(params, problems, n_seg, branch)  # 4 x (N, R, A)
+    best = jnp.argmin(_rank_score(*(jnp.sum(x, -1) for x in veh)), axis=1)  # (N,)
+    own = jnp.argmin(_rank_score(*veh), axis=1)  # (N, A)
+    alone = _independent(params, problems, n_seg, branch)
+    pick = jnp.where(alone, own, best[:, None])  # (N, A)
+    rows = jnp.arange(pick.shape[0])[:, None]
+    cols = jnp.arange(pick.shape[1])[None, :]
+    params = jax.tree_util.tree_map(lambda x: x[rows, pick, cols], params)
+    branch = branch[rows, pick, cols]
     if cfg.refine_outer_steps > 0:
         params, _, _ = _refine(params, problems, n_seg, branch, cfg)
     params = _polish_lengths(params, problems, n_seg, branch, cfg)
     if k_max > 1:  # single segments have no joints; the polish equalised lengths
-        scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))
+        scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))  # (N, A)
         params = project_equalities(
             params, problems, n_seg, branch, scale, cfg.projection_steps
         )
