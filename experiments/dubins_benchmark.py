@@ -103,8 +103,9 @@ def run(
     *,
     num: int | None = None,
     seed: int = 0,
-    energy_weight: float = 0.0,
-    max_segments: int = 3,
+    energy_weight: float | None = None,
+    max_segments: int | None = None,
+    framing: str = "swarms",
 ) -> dict:
     """Plan every pose pair with phjax and compare with the Dubins length.
 
@@ -112,10 +113,15 @@ def run(
         quick: 20 pairs (smoke test) instead of 200.
         num: number of pairs (overrides ``quick``).
         seed: seed of the pose pairs.
-        energy_weight: the planner's bending-energy weight; 0 (default) asks for
-            the shortest certified path, which is what Dubins measures.
-        max_segments: most PH quintic segments per path (curvature-continuous
-            chains; 1 allows single segments only).
+        energy_weight: the planner's bending-energy weight (None: the default;
+            0 asks for the shortest certified path, which is what Dubins
+            measures).
+        max_segments: most PH quintic segments per path (None: the scenario
+            default; 1 allows single segments only).
+        framing: ``"swarms"``: one one-vehicle scenario per pair, all in one
+            ``plan_swarms`` call; ``"scenario"``: one scenario holding every
+            pair as a vehicle (pair ``i`` translated to its own 200 m cell, so
+            no two can interact; no equal arrival), one ``plan_swarm`` call.
 
     Returns:
         dict of arrays: ``starts``, ``goals`` ``(N, 3)``, ``dubins_length``,
@@ -132,26 +138,53 @@ def run(
     dub = api["dubins_shortest_path"](starts, goals, RHO)
     d_len = np.asarray(dub.length)
 
-    scenarios = [
-        _scenario(api, i, s, g)
-        for i, (s, g) in enumerate(zip(starts, goals, strict=True))
-    ]
+    kw = {} if energy_weight is None else {"energy_weight": energy_weight}
+    if max_segments is not None:
+        kw["max_segments"] = max_segments
+    config = api["PlanConfig"](seed=seed, **kw)
     t0 = time.perf_counter()
-    config = api["PlanConfig"](
-        energy_weight=energy_weight, seed=seed, max_segments=max_segments
-    )
-    results = api["plan_swarms"](scenarios, config=config)
-    wall = time.perf_counter() - t0
-
-    ph_len = np.array([float(r.length[0]) for r in results])
-    feasible = np.array([bool(r.feasible) for r in results])
+    if framing == "scenario":
+        offsets = 200.0 * np.c_[np.arange(n) % 20, np.arange(n) // 20, np.zeros(n)]
+        one = [
+            _scenario(api, i, s + o, g + o)
+            for i, (s, g, o) in enumerate(zip(starts, goals, offsets, strict=True))
+        ]
+        d = one[0].to_dict()
+        d["name"] = "dubins-pairs"
+        d["vehicles"] = [
+            dict(x.to_dict()["vehicles"][0], name=f"uav{i}") for i, x in enumerate(one)
+        ]
+        r = api["plan_swarms"]([api["Scenario"].from_dict(d)], config=config)[0]
+        wall = time.perf_counter() - t0
+        c = r.certificate
+        ph_len = np.asarray(r.length, dtype=float)
+        feasible = (
+            (c.curvature_margin[:n] >= 0)
+            & (c.clearance_margin[:n] >= 0)
+            & (c.continuity_margin[:n] >= 0)
+        )
+        control_points = np.asarray(r.curves.control_points) - offsets[:, None, None, :2]
+        preimage = np.asarray(r.curves.preimage)
+        segment_mask = np.asarray(r.segment_mask, dtype=bool)
+        results = [r]
+    else:
+        scenarios = [
+            _scenario(api, i, s, g)
+            for i, (s, g) in enumerate(zip(starts, goals, strict=True))
+        ]
+        results = api["plan_swarms"](scenarios, config=config)
+        wall = time.perf_counter() - t0
+        ph_len = np.array([float(r.length[0]) for r in results])
+        feasible = np.array([bool(r.feasible) for r in results])
+        control_points = np.stack(
+            [np.asarray(r.curves.control_points)[0] for r in results]
+        )
+        preimage = np.stack([np.asarray(r.curves.preimage)[0] for r in results])
+        segment_mask = np.stack(
+            [np.asarray(r.segment_mask, dtype=bool)[0] for r in results]
+        )
     # independent re-checks on all curves at once, (N, K) segments:
     # the exact maximum |kappa| per segment and curvature continuity at joints
-    control_points = np.stack([np.asarray(r.curves.control_points)[0] for r in results])
-    preimage = np.stack([np.asarray(r.curves.preimage)[0] for r in results])
-    segment_mask = np.stack(
-        [np.asarray(r.segment_mask, dtype=bool)[0] for r in results]
-    )
     curves = api["PHQuintic"](jnp.asarray(control_points), jnp.asarray(preimage))
     km = np.asarray(api["max_curvature"](curves))  # (N, K)
     kmax = np.max(np.where(segment_mask, km, 0.0), axis=-1)
@@ -193,8 +226,9 @@ def run(
         solve_s=float(timing["solve"]),
         wall_s=float(wall),
         seed=seed,
-        energy_weight=float(energy_weight),
-        max_segments=int(max_segments),
+        energy_weight=float(config.energy_weight),
+        max_segments=int(segment_mask.shape[-1]),
+        framing=framing,
     )
 
 
@@ -217,14 +251,15 @@ def summary(results: dict) -> dict:
         "seed",
         "energy_weight",
         "max_segments",
+        "framing",
     )
     out = {"benchmark": "dubins", "turning_radius": RHO, "box": BOX}
     out.update({k: results[k] for k in keys})
     out["mean_segments"] = float(np.mean(results["segments"]))
-    out["targets"] = {"median": 1.05, "p95": 1.15, "certified_fraction": 1.0}
+    out["targets"] = {"median": 1.03, "p95": 1.10, "certified_fraction": 1.0}
     out["meets_targets"] = bool(
-        results["median"] <= 1.05
-        and results["p95"] <= 1.15
+        results["median"] <= 1.03
+        and results["p95"] <= 1.10
         and results["certified_fraction"] == 1.0
     )
     out["device"] = str(jax.devices()[0].platform)
@@ -316,23 +351,54 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="20 pairs")
     parser.add_argument("--num", type=int, default=None, help="number of pairs")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--energy-weight", type=float, default=0.0)
     parser.add_argument(
-        "--max-segments", type=int, default=3, help="most PH segments per path"
+        "--energy-weight",
+        type=float,
+        default=None,
+        help="planner energy weight (default: PlanConfig's; 0: shortest path)",
+    )
+    parser.add_argument(
+        "--max-segments", type=int, default=None, help="most PH segments per path"
+    )
+    parser.add_argument(
+        "--framing",
+        choices=("swarms", "scenario", "both"),
+        default="both",
+        help="one-vehicle swarms, one scenario holding every pair, or both "
+        "(then the per-vehicle length difference is reported)",
     )
     parser.add_argument("--out", default=OUTDIR)
     parser.add_argument("--no-plot", action="store_true")
     args = parser.parse_args(argv)
-    results = run(
-        args.quick,
-        num=args.num,
-        seed=args.seed,
-        energy_weight=args.energy_weight,
-        max_segments=args.max_segments,
-    )
-    if not args.no_plot:
-        plot(results, args.out)
-    print(json.dumps(summary(results)))
+    from phjax.planning._compile import enable_compilation_cache
+
+    enable_compilation_cache()
+    framings = ("swarms", "scenario") if args.framing == "both" else (args.framing,)
+    runs = {}
+    for framing in framings:
+        runs[framing] = run(
+            args.quick,
+            num=args.num,
+            seed=args.seed,
+            energy_weight=args.energy_weight,
+            max_segments=args.max_segments,
+            framing=framing,
+        )
+        if not args.no_plot:
+            plot(runs[framing], os.path.join(args.out, framing))
+        print(json.dumps(summary(runs[framing])), flush=True)
+    if len(runs) == 2:
+        a, b = runs["swarms"]["ph_length"], runs["scenario"]["ph_length"]
+        rel = np.abs(a - b) / a
+        print(
+            json.dumps(
+                {
+                    "benchmark": "dubins_framings",
+                    "max_relative_length_difference": float(np.nanmax(rel)),
+                    "within_0.5_percent": float(np.mean(rel <= 0.005)),
+                }
+            )
+        )
     return 0
 
 

@@ -60,7 +60,7 @@ CONTRACT_TOP = {
     "margins": dict,
     "timing_s": dict,
 }
-EXTRA_TOP = {"violations", "iterations"}  # documented extensions
+EXTRA_TOP = {"violations", "iterations", "escalation"}  # documented extensions
 CONTRACT_VEHICLE = {
     "name",
     "segments",

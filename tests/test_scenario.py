@@ -203,6 +203,18 @@ CASES = [
     ),
     (lambda d: d.update(cameras=3), "cameras: expected a table, got int 3"),
     (
+        lambda d: d["vehicles"][0]["goal"].update(position=[1.0, 1e200]),
+        "vehicles[0].goal.position[1]: must lie in [-1e+07, 1e+07], got 1e+200",
+    ),
+    (
+        lambda d: d["defaults"].update(max_curvature=1e-300),
+        "defaults.max_curvature: must lie in [1e-06, 1000], got 1e-300",
+    ),
+    (
+        lambda d: d["defaults"].update(speed=1e9),
+        "defaults.speed: must lie in [0.01, 10000], got 1000000000.0",
+    ),
+    (
         lambda d: d.update(cameras={"fov": 60}),
         "cameras.fov: unknown key (allowed: width, height, fov_deg, focal_px, "
         "tilt_deg, range_m, z_min, interval_s, pixel_noise, gps_noise, frame)",
@@ -705,6 +717,7 @@ def test_pose_and_obstacle_constructors():
 # ------------------------------------------------------------ round trip (property)
 
 _pos_float = st.floats(1e-4, 1e4, allow_subnormal=False)
+_bound_float = st.floats(1e-2, 1e3, allow_subnormal=False)  # in every BOUND_RANGES
 _any_float = st.floats(-1e4, 1e4, allow_subnormal=False)
 
 
@@ -731,9 +744,9 @@ def scenarios(draw):
             poses[which] = pose
         v = {"name": f"{i}:{name}", **poses}
         for key in ("max_curvature", "safety_radius", "speed"):
-            v[key] = draw(_pos_float.filter(lambda r: r < 400.0))
+            v[key] = draw(_bound_float.filter(lambda r: r < 400.0))
         if dim == 3:
-            v["max_torsion"] = draw(_pos_float)
+            v["max_torsion"] = draw(_bound_float)
         vehicles.append(v)
     obstacles = []
     for j in range(draw(st.integers(0, 3))):

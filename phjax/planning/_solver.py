@@ -645,43 +645,54 @@ def _refine(params, problems, n_seg, branch, cfg: PlanConfig):
     return jax.vmap(one)(params, problems, n_seg, branch)
 
 
-def _solve(problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None):
-    """Solve a batch of swarms (all restarts), polish and project.
+def _solve(
+    problems: SwarmProblem, n_seg, cfg: PlanConfig, k_max: int, init=None, chain=None
+):
+    """Solve a batch of swarms (all restarts), refine, polish and project.
+
+    Both stages share this one compiled function when ``init`` is given: stage 1
+    calls it with ``chain`` all False (single-segment starts from the screened
+    candidates; ``n_seg`` ones), stage 2 with ``chain`` True for the swarms whose
+    vehicles are re-planned as chains from the stage-1 solutions ``init``.
 
     Args:
         problems: batched :class:`SwarmProblem` ``(N, ...)``; n_seg: ``(N, A)``.
         init: optional ``(curves1 (N, A), params1 (N, A, ...))`` single-segment
             solutions to split into chains (stage 2).
+        chain: ``(N,)`` bool, which swarms start from ``init`` (with ``init``).
 
     Returns:
         ``(curves (N, A, K), segm (N, A, K), params (N, A, ...))``.
     """
     restarts = jnp.arange(cfg.num_restarts)
-    if init is None:
-        screen = jax.vmap(lambda q: _screen_candidates(q, cfg))(problems)
+    screen = jax.vmap(lambda q: _screen_candidates(q, cfg))(problems)
 
-        def start(q, sc):
-            return jax.vmap(lambda r: _initial_params(q, k_max, cfg, r, sc))(restarts)
+    def fresh(q, sc):
+        return jax.vmap(lambda r: _initial_params(q, k_max, cfg, r, sc))(restarts)
 
-        p0 = jax.vmap(start)(problems, screen)
-    else:
+    p0 = jax.vmap(fresh)(problems, screen)
+    lr_scale = None
+    if init is not None:
 
-        def start(q, k, c1, p1):
+        def split(q, k, c1, p1):
             return jax.vmap(lambda r: _stage2_params(c1, p1, q, k, k_max, cfg, r))(
                 restarts
             )
 
-        p0 = jax.vmap(start)(problems, n_seg, init[0], init[1])
-    lr_scale = None
-    if init is not None and problems.start.shape[-1] == 2:
-        # the Dubins-initialised restarts (even) take the chain stage's smaller
-        # steps: they start near the optimum's topology; the split ones keep
-        # the stage-1 step size (obstacle swarms need the larger moves)
-        dub = (restarts % 2 == 0).astype(problems.start.dtype)
-        ratio = cfg.chain_learning_rate / cfg.learning_rate
-        lr_scale = jnp.broadcast_to(
-            1.0 + dub * (ratio - 1.0), n_seg.shape[:1] + dub.shape
+        p2 = jax.vmap(split)(problems, n_seg, init[0], init[1])
+        p0 = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(chain.reshape((-1,) + (1,) * (a.ndim - 1)), b, a),
+            p0,
+            p2,
         )
+        if problems.start.shape[-1] == 2:
+            # the Dubins-initialised chain restarts (even) take the chain
+            # stage's smaller steps: they start near the optimum's topology; the
+            # split ones keep the stage-1 step size (obstacle swarms need the
+            # larger moves)
+            dub = (restarts % 2 == 0)[None, :] & chain[:, None]
+            ratio = cfg.chain_learning_rate / cfg.learning_rate
+            lr_scale = 1.0 + dub.astype(problems.start.dtype) * (ratio - 1.0)
     params, _, branch = _optimise(p0, problems, n_seg, cfg, lr_scale)
     # restart selection: per swarm, except for vehicles that cannot interact
     # with any other (their own best restart: a vehicle's plan does not depend
@@ -733,7 +744,10 @@ batched_certify = jax.jit(jax.vmap(_certify_one, in_axes=(0, 0, 0, None)))
 
 def batched_solver(k_max: int, staged: bool):
     """``jit`` of :func:`_solve` with capacity ``k_max``; ``staged`` takes the
-    single-segment solutions to split as a fourth argument."""
+    single-segment solutions to split and the ``(N,)`` chain flags as fourth
+    and fifth arguments (both stages then share one compile)."""
     if staged:
-        return jax.jit(lambda q, k, cfg, init: _solve(q, k, cfg, k_max, init))
+        return jax.jit(
+            lambda q, k, cfg, init, chain: _solve(q, k, cfg, k_max, init, chain)
+        )
     return jax.jit(lambda q, k, cfg: _solve(q, k, cfg, k_max))

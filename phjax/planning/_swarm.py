@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._certify import MARGIN_NAMES, Certificate
+from ._compile import bucket_capacity
 from ._config import PlanConfig
 from ._problem import SwarmProblem
 from ._solver import batched_certify, batched_solver
@@ -380,8 +381,6 @@ def _as_problems(scenarios, names):
             raise TypeError(
                 f"`scenarios[{i}]` must be a Scenario, got {type(s).__name__}"
             )
-    from ._compile import bucket_capacity
-
     # bucketed capacities: scenarios of similar size share compiled code
     prob = stack_problems(
         scenarios,
@@ -459,8 +458,18 @@ def _plan_arrays(
         cert = certified(curves, segm, probp)
         return _unpadded(curves, segm, cert, nb, 0, clock)
     n1 = _shard(jnp.ones((nb + n_pad, a), dtype=jnp.int32), devices)
-    args = (probp, n1, cfg_r)
-    curves, segm, params = run(("grad1",), lambda: batched_solver(1, False), args)
+    if k_max == 1:
+        args = (probp, n1, cfg_r)
+        curves, segm, params = run(("grad1",), lambda: batched_solver(1, False), args)
+    else:
+        # one compiled solver for both stages: stage 1 is the chain solver with
+        # single segments (capacity k_max) and no chain starts
+        init0 = _shard(_dummy_init(prob, nb + n_pad, k_max), devices)
+        no = _shard(jnp.zeros((nb + n_pad,), bool), devices)
+        args = (probp, n1, cfg_r, init0, no)
+        curves, segm, params = run(
+            ("grad", k_max), lambda: batched_solver(k_max, True), args
+        )
     cert = certified(curves, segm, probp)
     iters = config.num_steps
     feas = np.asarray(cert.feasible)[:nb]
@@ -476,15 +485,19 @@ def _plan_arrays(
             jax.tree_util.tree_map(lambda x: np.asarray(x)[bad], params),
         )
         m = len(bad)
-        pad2 = (-m) % ndev
+        # the stage-1 batch size where it is small (the same compiled code),
+        # else a bucket of the re-planned count
+        size = nb + n_pad if nb <= 8 else min(nb + n_pad, bucket_capacity(m))
+        pad2 = size - m + ((-size) % ndev)
         sub_p = _shard(_pad_batch(sub, pad2), devices)
         init_p = _shard(
             _pad_batch(jax.tree_util.tree_map(jnp.asarray, init), pad2), devices
         )
         nseg_p = _shard(_pad_batch(jnp.asarray(nseg), pad2), devices)
-        args2 = (sub_p, nseg_p, cfg_r, init_p)
+        yes = _shard(jnp.ones((m + pad2,), bool), devices)
+        args2 = (sub_p, nseg_p, cfg_r, init_p, yes)
         curves2, segm2, _ = run(
-            ("grad2", k_max), lambda: batched_solver(k_max, True), args2
+            ("grad", k_max), lambda: batched_solver(k_max, True), args2
         )
         cert2 = certified(curves2, segm2, sub_p)
         iters += config.num_steps
@@ -525,6 +538,26 @@ def _plan_arrays(
             timing=dict(clock),
         )
     return _unpadded(curves, segm, cert, nb, iters, clock)
+
+
+def _dummy_init(prob: SwarmProblem, n: int, k_max: int):
+    """Placeholder stage-2 inputs for stage 1 (never selected): zero
+    single-segment curves ``(n, A)`` and chain parameters of capacity ``k_max``."""
+    from .. import PHQuintic
+    from ._chain import ChainParams
+
+    a, dim = prob.start.shape[1:]
+    dt = prob.start.dtype
+    z = lambda *shape: jnp.zeros((n, a) + shape, dt)  # noqa: E731
+    curves = PHQuintic(z(6, dim), z(3, 2 if dim == 2 else 4))
+    params = ChainParams(
+        log_gains=z(2),
+        node_position=z(k_max - 1, dim),
+        node_angles=z(k_max - 1, dim - 1),
+        node_log_magnitude=z(k_max - 1),
+        free_angles=z(k_max, 2),
+    )
+    return curves, params
 
 
 def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
