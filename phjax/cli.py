@@ -1,9 +1,20 @@
-"""Command line: ``phjax demo`` and ``phjax plan`` (more verbs follow the roadmap)."""
+"""Command line: ``phjax [--debug] VERB ...`` (demo, plan, export, scenarios,
+experiments, bench; more verbs follow the roadmap).
+
+Conventions for every verb (:mod:`phjax._io`): a user error is one line on
+stderr naming the file, the field and the problem, exit 2, no traceback; an
+unexpected exception is also one line and exit 2 ("internal error", exit 1 stays
+reserved for a completed but infeasible plan); ``--debug`` before the verb
+prints the traceback instead. Outputs are written atomically and existing
+output files are only overwritten with ``--force``.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+from ._io import run_verb
 
 
 def _enable_precision(precision: int) -> None:
@@ -15,7 +26,9 @@ def _enable_precision(precision: int) -> None:
 def _run_demo(args) -> int:
     _enable_precision(args.precision)
     from . import demo
+    from ._io import prepare_out_dir
 
+    prepare_out_dir(args.out, demo.OUTPUT_FILES, force=args.force)
     results = demo.thesis_interpolants()
     print(demo.format_tables(results))
     paths = demo.plot(results, args.out)
@@ -28,11 +41,15 @@ def build_parser() -> argparse.ArgumentParser:
         prog="phjax",
         description="Cooperative PH path planning and perception for UAV swarms.",
     )
+    p.add_argument(
+        "--debug", action="store_true", help="show tracebacks instead of one-line errors"
+    )
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="thesis Table 2.1 / 3.1 interpolants: numbers "
                        "and figures")
     d.add_argument("--out", default="phjax-demo", help="output folder")
     d.add_argument("--precision", type=int, choices=(32, 64), default=64)
+    d.add_argument("--force", action="store_true", help="overwrite existing files")
     d.set_defaults(func=_run_demo)
     try:
         from .planning._cli import add_plan_parser
@@ -40,17 +57,24 @@ def build_parser() -> argparse.ArgumentParser:
         add_plan_parser = None
     if add_plan_parser is not None:
         add_plan_parser(sub)
+    try:
+        from .export._cli import add_export_parser
+    except ImportError:  # exporters not installed in this build
+        add_export_parser = None
+    if add_export_parser is not None:
+        add_export_parser(sub)
+    from ._cli_tools import add_bench_parser, add_experiments_parser, add_scenarios_parser
+
+    add_scenarios_parser(sub)
+    add_experiments_parser(sub)
+    add_bench_parser(sub)
     return p
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args))
-    except KeyboardInterrupt:
-        return 130
-
+    return run_verb(args.command, args.func, args, debug=args.debug)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -15,6 +15,7 @@ import os
 
 import numpy as np
 
+from ._io import atomic_write_text, save_figure
 from .geometry import (
     SHAPE_NAMES,
     arc_length,
@@ -128,8 +129,21 @@ def format_tables(results: dict) -> str:
     return "\n".join(lines)
 
 
+#: the files :func:`plot` writes (``phjax demo`` refuses to overwrite them
+#: without ``--force``).
+OUTPUT_FILES = (
+    "fig2_3_planar_branches.png",
+    "fig2_4_planar_min_energy.png",
+    "fig3_1_spatial_curves.png",
+    "fig3_2_curvature.png",
+    "fig3_3_torsion.png",
+    "interpolants.json",
+)
+
+
 def plot(results: dict, outdir: str) -> list[str]:
-    """Thesis-style figures into ``outdir``; returns the file paths."""
+    """Thesis-style figures into ``outdir`` (each written atomically); returns
+    the file paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -151,7 +165,7 @@ def plot(results: dict, outdir: str) -> list[str]:
         ax.set_title(f"{n}: four PH quintic interpolants (fig 2.3)")
         ax.legend(fontsize=7)
     paths.append(os.path.join(outdir, "fig2_3_planar_branches.png"))
-    fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
+    save_figure(fig, paths[-1], dpi=120, bbox_inches="tight")
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -160,7 +174,7 @@ def plot(results: dict, outdir: str) -> list[str]:
     ax.set_title("Minimum-energy planar paths (fig 2.4)")
     ax.legend()
     paths.append(os.path.join(outdir, "fig2_4_planar_min_energy.png"))
-    fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
+    save_figure(fig, paths[-1], dpi=120, bbox_inches="tight")
     plt.close(fig)
 
     sp = results["table_3_1"]
@@ -173,7 +187,7 @@ def plot(results: dict, outdir: str) -> list[str]:
     ax.set_title("Spatial PH quintics (fig 3.1)")
     ax.legend(fontsize=7)
     paths.append(os.path.join(outdir, "fig3_1_spatial_curves.png"))
-    fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
+    save_figure(fig, paths[-1], dpi=120, bbox_inches="tight")
     plt.close(fig)
 
     for q, fname in (("curvature", "fig3_2_curvature.png"),
@@ -186,9 +200,8 @@ def plot(results: dict, outdir: str) -> list[str]:
         ax.set_title(f"{q.capitalize()} profiles, bound ±1/3 (fig 3.{2 if q == 'curvature' else 3})")
         ax.legend(fontsize=7)
         paths.append(os.path.join(outdir, fname))
-        fig.savefig(paths[-1], dpi=120, bbox_inches="tight")
+        save_figure(fig, paths[-1], dpi=120, bbox_inches="tight")
         plt.close(fig)
-    with open(os.path.join(outdir, "interpolants.json"), "w") as f:
-        json.dump(summary(results), f, indent=2)
     paths.append(os.path.join(outdir, "interpolants.json"))
+    atomic_write_text(paths[-1], json.dumps(summary(results), indent=2))
     return paths

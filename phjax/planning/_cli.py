@@ -2,11 +2,15 @@
 figures, print a summary.
 
 ``phjax plan SCENARIO --out DIR [--method gradient|thesis] [--seed N]
-[--precision 32|64] [--no-figures]``
+[--precision 32|64] [--no-figures] [--force]``
 
 Exit status: 0 when the plan is certified feasible, 1 when it is not (the result
 is still written), 2 on bad input (an invalid scenario file, an unusable output
-folder), with a one-line message on stderr and no traceback.
+folder, an output folder already holding ``result.json`` or the figures without
+``--force``), with a one-line message on stderr and no traceback (see
+:mod:`phjax._io`; ``phjax --debug plan ...`` shows it). ``result.json`` and
+the figures are written atomically; each vehicle record also carries the
+scenario's airspeed ``speed`` [m/s] (used by ``phjax export``).
 
 :func:`add_plan_parser` and :func:`run_plan` plug into ``phjax.cli``;
 :func:`main` runs the verb on its own (``python -m phjax.planning._cli``).
@@ -15,8 +19,11 @@ folder), with a one-line message on stderr and no traceback.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+
+from .._io import CLIError, atomic_write_text, prepare_out_dir, print_error, run_verb
 
 __all__ = ["add_plan_parser", "main", "run_plan"]
 
@@ -53,6 +60,9 @@ def _configure(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument(
         "--no-figures", action="store_true", help="write result.json only"
     )
+    parser.add_argument(
+        "--force", action="store_true", help="overwrite an earlier run's files"
+    )
     parser.set_defaults(func=run_plan)
     return parser
 
@@ -68,9 +78,22 @@ def add_plan_parser(subparsers) -> argparse.ArgumentParser:
     return _configure(parser)
 
 
-def _error(msg: str) -> int:
-    print(f"phjax plan: error: {' '.join(str(msg).splitlines())}", file=sys.stderr)
-    return EXIT_BAD_INPUT
+def _output_files(scenario, figures: bool) -> list[str]:
+    names = ["result.json"]
+    if figures:
+        names += ["paths.png", "separation.png", "curvature.png"]
+        names += ["torsion.png"] if scenario.dimension == 3 else []
+    return names
+
+
+def result_with_speeds(data: dict, scenario) -> dict:
+    """``result.to_dict()`` with each vehicle's scenario airspeed added as
+    ``speed`` [m/s] (an additive key of the vehicle schema)."""
+    speeds = {v.name: float(v.speed) for v in scenario.vehicles}
+    for rec in data.get("vehicles", []):
+        if rec.get("name") in speeds:
+            rec["speed"] = speeds[rec["name"]]
+    return data
 
 
 def _summary(result, path) -> str:
@@ -105,35 +128,32 @@ def run_plan(args: argparse.Namespace) -> int:
     if args.precision == "64":
         jax.config.update("jax_enable_x64", True)
 
-    from ._scenario import ScenarioError, load_scenario
+    from ._scenario import load_scenario
 
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as e:
-        return _error(str(e))
-    out = os.fspath(args.out)
-    try:
-        os.makedirs(out, exist_ok=True)
-    except OSError as e:
-        return _error(f"{out}: cannot create the output folder: {e.strerror or e}")
-    if not os.access(out, os.W_OK):
-        return _error(f"{out}: the output folder is not writable")
-
-    from ._swarm import PlanConfig, plan_swarm, save_result
-
+    scenario = load_scenario(args.scenario)  # ScenarioError: one line, exit 2
     seed = scenario.options.seed if args.seed is None else args.seed
     if not 0 <= seed < 2**31:
-        return _error(f"--seed must lie in [0, 2**31), got {seed}")
+        raise CLIError("--seed", "", f"must lie in [0, 2**31), got {seed}")
+    out = prepare_out_dir(
+        args.out, _output_files(scenario, not args.no_figures), force=args.force
+    )
+
+    from ._swarm import PlanConfig, plan_swarm
+
     result = plan_swarm(scenario, method=args.method, config=PlanConfig(seed=seed))
-    path = save_result(result, os.path.join(out, "result.json"))
+    data = result_with_speeds(result.to_dict(), scenario)
+    path = atomic_write_text(
+        os.path.join(out, "result.json"),
+        json.dumps(data, indent=2, allow_nan=False) + "\n",
+    )
     if not args.no_figures:
         from ._cli_plots import save_figures
 
         try:
             save_figures(result, scenario, out)
         except Exception as e:  # a figure must never hide the (written) result
-            msg = " ".join(f"{type(e).__name__}: {e}".splitlines())
-            print(f"phjax plan: warning: figures not written: {msg}", file=sys.stderr)
+            msg = f"{type(e).__name__}: {e}"
+            print_error("plan", f"figures not written: {msg}", kind="warning")
     print(_summary(result, path))
     return EXIT_FEASIBLE if result.feasible else EXIT_INFEASIBLE
 
@@ -144,7 +164,7 @@ def main(argv=None) -> int:
         argparse.ArgumentParser(prog="phjax plan", description=__doc__.split("\n\n")[0])
     )
     args = parser.parse_args(argv)
-    return args.func(args)
+    return run_verb("plan", args.func, args, debug=getattr(args, "debug", False))
 
 
 if __name__ == "__main__":

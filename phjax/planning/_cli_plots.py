@@ -18,6 +18,8 @@ import os
 
 import numpy as np
 
+from .._io import save_figure
+
 __all__ = [
     "chain_samples",
     "distance_profiles",
@@ -273,7 +275,8 @@ def plot_torsion(result, scenario, ax=None):
 
 def save_figures(result, scenario, outdir) -> list[str]:
     """Write ``paths.png``, ``separation.png``, ``curvature.png`` (and
-    ``torsion.png`` in 3D) into ``outdir``; returns the paths written."""
+    ``torsion.png`` in 3D) into ``outdir``, each atomically; returns the paths
+    written."""
     os.makedirs(outdir, exist_ok=True)
     plots = [
         ("paths.png", plot_paths),
@@ -286,6 +289,6 @@ def save_figures(result, scenario, outdir) -> list[str]:
     for fname, fn in plots:
         ax = fn(result, scenario)
         path = os.path.join(outdir, fname)
-        ax.figure.savefig(path, dpi=120)
+        save_figure(ax.figure, path, dpi=120)  # atomic: temp file, then rename
         written.append(path)
     return written
