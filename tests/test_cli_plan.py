@@ -71,7 +71,7 @@ CONTRACT_VEHICLE = {
     "min_clearance",
     "shape",
 }
-EXTRA_VEHICLE = {"curvature_jump"}  # documented extension
+EXTRA_VEHICLE = {"curvature_jump", "speed"}  # documented extensions (speed: phjax plan)
 MARGINS = {"curvature", "torsion", "clearance", "separation", "equal_length"}
 
 
