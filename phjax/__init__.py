@@ -6,35 +6,49 @@ perception (cameras on path frames, multi-view triangulation, Kalman tracking).
 Everything numerical is pure, jit-able, vmap-able and differentiable.
 """
 
+# -- export (timed CSV, QGC .plan, WPL 110, GeoJSON; WGS-84 geodesy) --
+from .export import ExportError as ExportError
+from .export import Trajectory as Trajectory
+from .export import VehiclePath as VehiclePath
+from .export import ecef_to_enu as ecef_to_enu
+from .export import ecef_to_geodetic as ecef_to_geodetic
+from .export import enu_to_ecef as enu_to_ecef
+from .export import enu_to_geodetic as enu_to_geodetic
+from .export import export_paths as export_paths
+from .export import geodetic_to_ecef as geodetic_to_ecef
+from .export import geodetic_to_enu as geodetic_to_enu
+from .export import load_paths as load_paths
+from .export import preimage_from_control_points as preimage_from_control_points
+from .export import timed_trajectories as timed_trajectories
 from .geometry import PHCubic as PHCubic
 from .geometry import PHQuintic as PHQuintic
 from .geometry import ShapeInfo as ShapeInfo
 from .geometry import angles_from_direction as angles_from_direction
 from .geometry import arc_length as arc_length
 from .geometry import bending_energy as bending_energy
+
+# -- frames --
+from .geometry import chain_rmf_frames as chain_rmf_frames
 from .geometry import classify_shape as classify_shape
 from .geometry import curvature as curvature
 from .geometry import direction_from_angles as direction_from_angles
+from .geometry import double_reflection_frames as double_reflection_frames
+from .geometry import erf_frames as erf_frames
 from .geometry import evaluate as evaluate
+from .geometry import frenet_frames as frenet_frames
 from .geometry import hodograph as hodograph
 from .geometry import max_curvature as max_curvature
 from .geometry import max_torsion as max_torsion
 from .geometry import param_at_arc_length as param_at_arc_length
 from .geometry import ph_cubic_hermite as ph_cubic_hermite
 from .geometry import planar_hermite as planar_hermite
+from .geometry import rmf_frames as rmf_frames
 from .geometry import rotation_index as rotation_index
 from .geometry import sample_uniform as sample_uniform
 from .geometry import select_min_energy as select_min_energy
 from .geometry import spatial_hermite as spatial_hermite
 from .geometry import speed as speed
 from .geometry import torsion as torsion
-
-# -- frames --
-from .geometry import chain_rmf_frames as chain_rmf_frames
-from .geometry import double_reflection_frames as double_reflection_frames
-from .geometry import erf_frames as erf_frames
-from .geometry import frenet_frames as frenet_frames
-from .geometry import rmf_frames as rmf_frames
 from .geometry import uniform_rmf_frames as uniform_rmf_frames
 
 # -- perception (cameras, triangulation, bounds, filtering) --
@@ -80,11 +94,11 @@ from .perception import triangulate as triangulate
 from .perception import triangulation_crlb as triangulation_crlb
 from .perception import triangulation_loss as triangulation_loss
 from .perception import two_view_triangulate as two_view_triangulate
+from .planning import DUBINS_WORDS as DUBINS_WORDS
 
 # -- planning --
 from .planning import Certificate as Certificate
 from .planning import ChainParams as ChainParams
-from .planning import DUBINS_WORDS as DUBINS_WORDS
 from .planning import DubinsPath as DubinsPath
 from .planning import Obstacle as Obstacle
 from .planning import PlanConfig as PlanConfig

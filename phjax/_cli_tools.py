@@ -66,16 +66,22 @@ def _run_scenarios(args) -> int:
     files = builtin_scenario_files()
     if args.action is None:
         if args.name is not None:
-            raise CLIError("scenarios", "", f"unknown action {args.name!r}; use 'show NAME'")
+            raise CLIError(
+                "scenarios", "", f"unknown action {args.name!r}; use 'show NAME'"
+            )
         width = max(len(n) for n in files)
         for name, path in files.items():
             desc = scenario_description(path) or "(no description)"
             print(f"{name:<{width}}  {desc}")
         return 0
     if args.action != "show":
-        raise CLIError("scenarios", "", f"unknown action {args.action!r}; use 'show NAME'")
+        raise CLIError(
+            "scenarios", "", f"unknown action {args.action!r}; use 'show NAME'"
+        )
     if args.name is None:
-        raise CLIError("scenarios show", "NAME", "missing; run 'phjax scenarios' for the list")
+        raise CLIError(
+            "scenarios show", "NAME", "missing; run 'phjax scenarios' for the list"
+        )
     key = args.name.replace("_", "-")
     if key not in files:
         raise CLIError(
@@ -111,8 +117,10 @@ def experiments_dir(override=None) -> Path:
     d = Path(__file__).resolve().parent.parent / "experiments"
     if not d.is_dir():
         raise CLIError(
-            str(d), "", "no experiments folder: these verbs need a source checkout "
-            "(git clone + pip install -e .) or --experiments-dir DIR"
+            str(d),
+            "",
+            "no experiments folder: these verbs need a source checkout "
+            "(git clone + pip install -e .) or --experiments-dir DIR",
         )
     return d
 
@@ -120,7 +128,9 @@ def experiments_dir(override=None) -> Path:
 _CH = re.compile(r"^((?:ch\d+_)+)\w*\.py$")
 
 
-def discover_experiments(folder, chapter: int | None = None) -> list[tuple[Path, tuple[int, ...]]]:
+def discover_experiments(
+    folder, chapter: int | None = None
+) -> list[tuple[Path, tuple[int, ...]]]:
     """Scripts ``ch<N>_*.py`` in ``folder`` (sorted by first chapter, then name),
     with their chapters; only those of ``chapter`` if given."""
     found = []
@@ -157,7 +167,9 @@ def _env(folder: Path) -> dict:
     return env
 
 
-def experiment_commands(folder, out, chapter=None, quick=False) -> list[tuple[Path, list[str], str]]:
+def experiment_commands(
+    folder, out, chapter=None, quick=False
+) -> list[tuple[Path, list[str], str]]:
     """``(script, argv, output folder)`` for each experiment to run."""
     cmds = []
     for script, _ in discover_experiments(folder, chapter):
@@ -174,7 +186,9 @@ def experiment_commands(folder, out, chapter=None, quick=False) -> list[tuple[Pa
 
 def _run_experiments(args) -> int:
     if args.chapter is not None and args.chapter < 1:
-        raise CLIError("--chapter", "", f"must be a positive chapter number, got {args.chapter}")
+        raise CLIError(
+            "--chapter", "", f"must be a positive chapter number, got {args.chapter}"
+        )
     folder = experiments_dir(args.experiments_dir)
     cmds = experiment_commands(folder, args.out, args.chapter, args.quick)
     if not cmds:
@@ -184,7 +198,9 @@ def _run_experiments(args) -> int:
         for _, argv, _ in cmds:
             print(" ".join(argv))
         return 0
-    prepare_out_dir(args.out, [os.path.basename(d) for _, _, d in cmds], force=args.force)
+    prepare_out_dir(
+        args.out, [os.path.basename(d) for _, _, d in cmds], force=args.force
+    )
     failed = []
     for i, (script, argv, _) in enumerate(cmds):
         print(f"[{i + 1}/{len(cmds)}] {script.name}", flush=True)
@@ -194,12 +210,18 @@ def _run_experiments(args) -> int:
         except subprocess.TimeoutExpired:
             rc = "timeout"
         dt = time.perf_counter() - t0
-        print(f"[{i + 1}/{len(cmds)}] {script.name}: "
-              f"{'ok' if rc == 0 else f'FAILED ({rc})'} in {dt:.1f} s", flush=True)
+        print(
+            f"[{i + 1}/{len(cmds)}] {script.name}: "
+            f"{'ok' if rc == 0 else f'FAILED ({rc})'} in {dt:.1f} s",
+            flush=True,
+        )
         if rc != 0:
             failed.append(script.name)
     if failed:
-        print(f"phjax experiments: {len(failed)} failed: {', '.join(failed)}", file=sys.stderr)
+        print(
+            f"phjax experiments: {len(failed)} failed: {', '.join(failed)}",
+            file=sys.stderr,
+        )
         return 1
     print(f"all {len(cmds)} experiments ok; outputs in {args.out}")
     return 0
@@ -245,7 +267,9 @@ def format_table(rows: list[tuple[str, str, str]]) -> str:
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(3)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(head, widths, strict=True))]
     lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
+    lines += [
+        "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows
+    ]
     return "\n".join(lines)
 
 
@@ -255,25 +279,38 @@ def _run_bench(args) -> int:
     if args.only:
         scripts = [s for s in scripts if args.only in s.stem]
     if not scripts:
-        raise CLIError(str(folder), "", "no bench_*.py scripts" + (
-            f" matching {args.only!r}" if args.only else ""))
+        raise CLIError(
+            str(folder),
+            "",
+            "no bench_*.py scripts" + (f" matching {args.only!r}" if args.only else ""),
+        )
     if args.list:
         for s in scripts:
-            print(" ".join([sys.executable, str(s)] + (["--quick"] if args.quick else [])))
+            print(
+                " ".join([sys.executable, str(s)] + (["--quick"] if args.quick else []))
+            )
         return 0
     rows, failed = [], []
     for i, s in enumerate(scripts):
         print(f"[{i + 1}/{len(scripts)}] {s.name}", file=sys.stderr, flush=True)
         argv = [sys.executable, str(s)] + (["--quick"] if args.quick else [])
         try:
-            proc = subprocess.run(argv, env=_env(folder), capture_output=True, text=True,
-                                  timeout=args.timeout)
+            proc = subprocess.run(
+                argv,
+                env=_env(folder),
+                capture_output=True,
+                text=True,
+                timeout=args.timeout,
+            )
             data = _last_json(proc.stdout) if proc.returncode == 0 else None
         except subprocess.TimeoutExpired:
             proc, data = None, None
         if not isinstance(data, dict):
-            why = "timeout" if proc is None else (
-                f"exit {proc.returncode}" if proc.returncode else "no JSON line")
+            why = (
+                "timeout"
+                if proc is None
+                else (f"exit {proc.returncode}" if proc.returncode else "no JSON line")
+            )
             failed.append(f"{s.name} ({why})")
             continue
         rows += [(s.stem, k, v) for k, v in flatten_json(data)]
@@ -287,11 +324,22 @@ def _run_bench(args) -> int:
 
 def _common(p):
     p.add_argument("--quick", action="store_true", help="pass --quick (small sizes)")
-    p.add_argument("--list", action="store_true", help="print the commands, run nothing")
-    p.add_argument("--experiments-dir", metavar="DIR", default=None,
-                   help="the experiments folder (default: next to the phjax package)")
-    p.add_argument("--timeout", type=float, default=3600.0, metavar="S",
-                   help="per-script time limit [s] (default 3600)")
+    p.add_argument(
+        "--list", action="store_true", help="print the commands, run nothing"
+    )
+    p.add_argument(
+        "--experiments-dir",
+        metavar="DIR",
+        default=None,
+        help="the experiments folder (default: next to the phjax package)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=3600.0,
+        metavar="S",
+        help="per-script time limit [s] (default 3600)",
+    )
 
 
 def add_experiments_parser(subparsers) -> argparse.ArgumentParser:
@@ -301,9 +349,16 @@ def add_experiments_parser(subparsers) -> argparse.ArgumentParser:
         description="Run experiments/ch<N>_*.py into DIR/<script>/ (needs a source "
         "checkout). Exit 0 all ok, 1 a script failed, 2 bad input.",
     )
-    p.add_argument("--chapter", type=int, default=None, metavar="N",
-                   help="only the scripts of thesis chapter N")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument(
+        "--chapter",
+        type=int,
+        default=None,
+        metavar="N",
+        help="only the scripts of thesis chapter N",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="output folder (created)"
+    )
     p.add_argument("--force", action="store_true", help="reuse existing output folders")
     _common(p)
     p.set_defaults(func=_run_experiments)
@@ -317,8 +372,12 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
         description="Run the benchmarks experiments/bench_*.py (each prints one JSON "
         "line) and print one table (needs a source checkout). Exit 1 if one failed.",
     )
-    p.add_argument("--only", metavar="TEXT", default=None,
-                   help="only benchmarks whose name contains TEXT")
+    p.add_argument(
+        "--only",
+        metavar="TEXT",
+        default=None,
+        help="only benchmarks whose name contains TEXT",
+    )
     _common(p)
     p.set_defaults(func=_run_bench)
     return p

@@ -134,10 +134,10 @@ def prepare_out_dir(out, names: Iterable[str] = (), *, force: bool = False) -> s
         raise CLIError(out, "", "the output folder is not writable")
     clash = sorted(n for n in set(names) if os.path.exists(os.path.join(out, n)))
     if clash and not force:
-        shown = ", ".join(clash[:4]) + (f" and {len(clash) - 4} more" if len(clash) > 4 else "")
-        raise CLIError(
-            out, "", f"already holds {shown}; use --force to overwrite"
+        shown = ", ".join(clash[:4]) + (
+            f" and {len(clash) - 4} more" if len(clash) > 4 else ""
         )
+        raise CLIError(out, "", f"already holds {shown}; use --force to overwrite")
     return out
 
 

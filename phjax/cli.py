@@ -42,7 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Cooperative PH path planning and perception for UAV swarms.",
     )
     p.add_argument(
-        "--debug", action="store_true", help="show tracebacks instead of one-line errors"
+        "--debug",
+        action="store_true",
+        help="show tracebacks instead of one-line errors",
     )
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="thesis Table 2.1 / 3.1 interpolants: numbers "
@@ -63,7 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
         add_export_parser = None
     if add_export_parser is not None:
         add_export_parser(sub)
-    from ._cli_tools import add_bench_parser, add_experiments_parser, add_scenarios_parser
+    from ._cli_tools import (
+        add_bench_parser,
+        add_experiments_parser,
+        add_scenarios_parser,
+    )
 
     add_scenarios_parser(sub)
     add_experiments_parser(sub)

@@ -2,7 +2,6 @@
 atomic outputs, --force; the scenarios / experiments / bench verbs (discovery
 and argument handling only: no real experiment, no planner solve)."""
 
-import json
 import os
 import subprocess
 import sys
@@ -55,7 +54,9 @@ def test_prepare_out_dir(tmp_path):
     out = tmp_path / "o"
     assert _io.prepare_out_dir(out, ["a", "b"]) == str(out)
     (out / "b").write_text("x")
-    with pytest.raises(_io.CLIError, match=r": already holds b; use --force to overwrite$"):
+    with pytest.raises(
+        _io.CLIError, match=r": already holds b; use --force to overwrite$"
+    ):
         _io.prepare_out_dir(out, ["a", "b"])
     _io.prepare_out_dir(out, ["a", "b"], force=True)
     _io.prepare_out_dir(out, ["c"])  # other files in the folder are fine
@@ -70,7 +71,9 @@ def test_run_verb_one_line_and_debug(capsys):
     assert _io.run_verb("x", boom, None) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
-    assert err.startswith("phjax x: error: internal error: RuntimeError: kaput second line")
+    assert err.startswith(
+        "phjax x: error: internal error: RuntimeError: kaput second line"
+    )
     assert _io.run_verb("x", boom, None, debug=True) == 2
     err = capsys.readouterr().err
     assert "Traceback" in err and "RuntimeError: kaput" in err
@@ -79,7 +82,10 @@ def test_run_verb_one_line_and_debug(capsys):
         raise _io.CLIError("f.toml", "vehicles[0].speed", "must be positive")
 
     assert _io.run_verb("x", user, None) == 2
-    assert capsys.readouterr().err == "phjax x: error: f.toml: vehicles[0].speed: must be positive\n"
+    assert (
+        capsys.readouterr().err
+        == "phjax x: error: f.toml: vehicles[0].speed: must be positive\n"
+    )
 
 
 # ------------------------------------------------------------------ the verbs
@@ -89,8 +95,10 @@ def test_demo_refuses_existing_output(tmp_path, capsys):
     (tmp_path / "interpolants.json").write_text("{}")
     assert main(["demo", "--out", str(tmp_path)]) == 2  # before any computation
     err = capsys.readouterr().err
-    assert err == (f"phjax demo: error: {tmp_path}: already holds interpolants.json; "
-                   "use --force to overwrite\n")
+    assert err == (
+        f"phjax demo: error: {tmp_path}: already holds interpolants.json; "
+        "use --force to overwrite\n"
+    )
     assert (tmp_path / "interpolants.json").read_text() == "{}"
 
 
@@ -98,10 +106,16 @@ def test_plan_refuses_existing_output_before_planning(tmp_path, capsys):
     (tmp_path / "result.json").write_text("{}")
     assert main(["plan", "thesis-2d", "--out", str(tmp_path), "--no-figures"]) == 2
     assert capsys.readouterr().err == (
-        f"phjax plan: error: {tmp_path}: already holds result.json; use --force to overwrite\n"
+        f"phjax plan: error: {tmp_path}: already holds result.json; "
+        "use --force to overwrite\n"
     )
-    assert main(["plan", "thesis-2d", "--out", str(tmp_path / "n"), "--seed", "-1"]) == 2
-    assert capsys.readouterr().err == "phjax plan: error: --seed: must lie in [0, 2**31), got -1\n"
+    assert (
+        main(["plan", "thesis-2d", "--out", str(tmp_path / "n"), "--seed", "-1"]) == 2
+    )
+    assert (
+        capsys.readouterr().err
+        == "phjax plan: error: --seed: must lie in [0, 2**31), got -1\n"
+    )
     assert not (tmp_path / "n").exists()  # bad input creates nothing
 
 
@@ -119,9 +133,21 @@ def test_plan_bad_scenario_and_debug(tmp_path, capsys):
 def test_export_error_subprocess_one_line(tmp_path):
     missing = tmp_path / "nope.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "phjax.cli", "export", str(missing), "--format", "csv",
-         "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, cwd=ROOT, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "phjax.cli",
+            "export",
+            str(missing),
+            "--format",
+            "csv",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     assert proc.returncode == 2 and proc.stdout == ""
@@ -134,12 +160,26 @@ def test_export_bad_json_and_options(tmp_path, capsys):
     src = tmp_path / "r.json"
     src.write_text("{not json")
     assert main(["export", str(src), "--format", "csv", "--out", str(tmp_path)]) == 2
-    assert capsys.readouterr().err.startswith(f"phjax export: error: {src}: invalid JSON: ")
-    for opt, val, msg in (("--home", "1,2", "must be LAT,LON,ALT"),
-                          ("--dt", "0", "--dt: must be a positive number, got 0"),
-                          ("--spacing", "-3", "--spacing: must be a positive number")):
-        args = ["export", str(src), "--format", "geojson", "--out", str(tmp_path),
-                "--home", "1,2,3", opt, val]
+    assert capsys.readouterr().err.startswith(
+        f"phjax export: error: {src}: invalid JSON: "
+    )
+    for opt, val, msg in (
+        ("--home", "1,2", "must be LAT,LON,ALT"),
+        ("--dt", "0", "--dt: must be a positive number, got 0"),
+        ("--spacing", "-3", "--spacing: must be a positive number"),
+    ):
+        args = [
+            "export",
+            str(src),
+            "--format",
+            "geojson",
+            "--out",
+            str(tmp_path),
+            "--home",
+            "1,2,3",
+            opt,
+            val,
+        ]
         assert main(args) == 2
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1
@@ -165,7 +205,8 @@ def test_scenarios_list_and_show(capsys):
     capsys.readouterr()
     assert main(["scenarios", "show", "nope"]) == 2
     assert capsys.readouterr().err.startswith(
-        "phjax scenarios: error: nope: unknown built-in scenario (available: ")
+        "phjax scenarios: error: nope: unknown built-in scenario (available: "
+    )
     assert main(["scenarios", "show"]) == 2
     assert main(["scenarios", "frobnicate"]) == 2
 
@@ -193,7 +234,8 @@ def fake_experiments(tmp_path):
     (d / "helper.py").write_text("")
     (d / "bench_fake.py").write_text(
         "import json\nprint('warming up')\n"
-        "print(json.dumps({'device': 'cpu', 'rate': {'f64': 1234.5678}, 'n': [1, 2]}))\n"
+        "print(json.dumps({'device': 'cpu', 'rate': {'f64': 1234.5678}, "
+        "'n': [1, 2]}))\n"
     )
     (d / "bench_nojson.py").write_text("print('nothing')\n")
     return d
@@ -202,21 +244,34 @@ def fake_experiments(tmp_path):
 def test_experiment_discovery(fake_experiments):
     found = discover_experiments(fake_experiments)
     assert [(p.name, ch) for p, ch in found] == [
-        ("ch2_ch9_both.py", (2, 9)), ("ch3_broken.py", (3,)), ("ch9_fake.py", (9,))]
+        ("ch2_ch9_both.py", (2, 9)),
+        ("ch3_broken.py", (3,)),
+        ("ch9_fake.py", (9,)),
+    ]
     assert [p.name for p, _ in discover_experiments(fake_experiments, 9)] == [
-        "ch2_ch9_both.py", "ch9_fake.py"]
+        "ch2_ch9_both.py",
+        "ch9_fake.py",
+    ]
     cmds = experiment_commands(fake_experiments, "OUT", 9, quick=True)
     assert [c[1][2:] for c in cmds] == [
         ["--outdir", os.path.join("OUT", "ch2_ch9_both"), "--quick"],
-        ["--out", os.path.join("OUT", "ch9_fake"), "--quick"]]
+        ["--out", os.path.join("OUT", "ch9_fake"), "--quick"],
+    ]
     assert [p.name for p in discover_benchmarks(fake_experiments)] == [
-        "bench_fake.py", "bench_nojson.py"]
+        "bench_fake.py",
+        "bench_nojson.py",
+    ]
 
 
 def test_real_experiments_folder_is_discovered():
     folder = experiments_dir()
     names = [p.name for p, _ in discover_experiments(folder)]
-    assert {"ch2_swarm.py", "ch3_swarm.py", "ch4_frames.py", "ch5_perception.py"} <= set(names)
+    assert {
+        "ch2_swarm.py",
+        "ch3_swarm.py",
+        "ch4_frames.py",
+        "ch5_perception.py",
+    } <= set(names)
     for _, argv, _ in experiment_commands(folder, "o"):
         assert "--out" in argv or "--outdir" in argv  # every script takes a folder
     assert "bench_core.py" in [p.name for p in discover_benchmarks(folder)]
@@ -224,7 +279,13 @@ def test_real_experiments_folder_is_discovered():
 
 def test_experiments_verb(fake_experiments, tmp_path, capsys):
     out = tmp_path / "out"
-    base = ["experiments", "--experiments-dir", str(fake_experiments), "--out", str(out)]
+    base = [
+        "experiments",
+        "--experiments-dir",
+        str(fake_experiments),
+        "--out",
+        str(out),
+    ]
     assert main(base + ["--chapter", "9", "--list"]) == 0
     assert len(capsys.readouterr().out.splitlines()) == 2 and not out.exists()
     assert main(base + ["--chapter", "9", "--quick"]) == 0
@@ -236,7 +297,10 @@ def test_experiments_verb(fake_experiments, tmp_path, capsys):
     assert "1 failed: ch3_broken.py" in capsys.readouterr().err
     assert main(base + ["--chapter", "7"]) == 2
     assert "no ch<N>_*.py scripts for chapter 7" in capsys.readouterr().err
-    assert main(["experiments", "--experiments-dir", str(tmp_path / "no"), "--out", "x"]) == 2
+    assert (
+        main(["experiments", "--experiments-dir", str(tmp_path / "no"), "--out", "x"])
+        == 2
+    )
 
 
 def test_bench_verb_table(fake_experiments, capsys):
@@ -250,4 +314,6 @@ def test_bench_verb_table(fake_experiments, capsys):
     assert main(base) == 1
     assert "bench_nojson.py (no JSON line)" in capsys.readouterr().err
     assert flatten_json({"a": {"b": 0.5}, "c": list(range(9))}) == [
-        ("a.b", "0.5"), ("c", "[9 values]")]
+        ("a.b", "0.5"),
+        ("c", "[9 values]"),
+    ]

@@ -124,7 +124,10 @@ def result2d():
             {
                 "name": "A",
                 "speed": 10.0,
-                "segments": [{"control_points": c1.tolist()}, {"control_points": c2.tolist()}],
+                "segments": [
+                    {"control_points": c1.tolist()},
+                    {"control_points": c2.tolist()},
+                ],
             },
             {"name": "B 2", "segments": [{"control_points": (c1 + [0, 5]).tolist()}]},
         ],
@@ -133,9 +136,17 @@ def result2d():
 
 @pytest.fixture(scope="module")
 def result3d():
-    pre = 4 * np.array([[0.3, 1.1, 0.2, -0.4], [0.5, 0.9, -0.3, 0.2], [-0.2, 1.2, 0.4, 0.1]])
-    cp = np.asarray(PHQuintic.from_preimage(np.array([5.0, -3.0, 50.0]), pre).control_points)
-    return {"vehicles": [{"name": "S", "speed": 15.0, "segments": [{"control_points": cp.tolist()}]}]}
+    pre = 4 * np.array(
+        [[0.3, 1.1, 0.2, -0.4], [0.5, 0.9, -0.3, 0.2], [-0.2, 1.2, 0.4, 0.1]]
+    )
+    cp = np.asarray(
+        PHQuintic.from_preimage(np.array([5.0, -3.0, 50.0]), pre).control_points
+    )
+    return {
+        "vehicles": [
+            {"name": "S", "speed": 15.0, "segments": [{"control_points": cp.tolist()}]}
+        ]
+    }
 
 
 def segments(result, i):
@@ -146,7 +157,9 @@ def segments(result, i):
 
 
 def test_ecef_known_points():
-    assert np.allclose(geodetic_to_ecef(np.array([0.0, 0.0, 0.0])), [WGS84_A, 0, 0], atol=1e-9)
+    assert np.allclose(
+        geodetic_to_ecef(np.array([0.0, 0.0, 0.0])), [WGS84_A, 0, 0], atol=1e-9
+    )
     pole = geodetic_to_ecef(np.array([np.pi / 2, 0.3, 0.0]))
     assert np.allclose(pole, [0, 0, 6356752.314245], atol=1e-6)  # NIMA TR8350.2 b
     east = geodetic_to_ecef(np.array([0.0, np.pi / 2, 100.0]))
@@ -161,8 +174,11 @@ def test_ecef_known_points():
 def test_ecef_to_geodetic_matches_heikkinen():
     rng = np.random.default_rng(1)
     lla = np.column_stack(
-        [rng.uniform(-np.pi / 2, np.pi / 2, 200), rng.uniform(-np.pi, np.pi, 200),
-         rng.uniform(-5e3, 5e4, 200)]
+        [
+            rng.uniform(-np.pi / 2, np.pi / 2, 200),
+            rng.uniform(-np.pi, np.pi, 200),
+            rng.uniform(-5e3, 5e4, 200),
+        ]
     )
     xyz = geodetic_to_ecef(lla)
     got = ecef_to_geodetic(xyz)
@@ -196,14 +212,23 @@ def test_geodesy_jax_jit_dtype_and_gradient():
     got = f(jnp.asarray(enu), jnp.asarray(HOME_R))
     np.testing.assert_allclose(got, enu_to_geodetic(enu, HOME_R), rtol=0, atol=1e-8)
     assert got.dtype == jnp.float64
-    g32 = enu_to_geodetic(jnp.asarray(enu, jnp.float32), jnp.asarray(HOME_R, jnp.float32))
+    g32 = enu_to_geodetic(
+        jnp.asarray(enu, jnp.float32), jnp.asarray(HOME_R, jnp.float32)
+    )
     assert g32.dtype == jnp.float32
     # d(height)/d(up) = cos(angle between the normals) ~ 1; finite, vs finite difference
-    jac = jax.jacfwd(lambda e: enu_to_geodetic(e, jnp.asarray(HOME_R)))(jnp.asarray(enu[0]))
+    jac = jax.jacfwd(lambda e: enu_to_geodetic(e, jnp.asarray(HOME_R)))(
+        jnp.asarray(enu[0])
+    )
     h = 1e-3
-    fd = (enu_to_geodetic(enu[0] + [0, 0, h], HOME_R) - enu_to_geodetic(enu[0] - [0, 0, h], HOME_R)) / (2 * h)
+    fd = (
+        enu_to_geodetic(enu[0] + [0, 0, h], HOME_R)
+        - enu_to_geodetic(enu[0] - [0, 0, h], HOME_R)
+    ) / (2 * h)
     np.testing.assert_allclose(np.asarray(jac)[:, 2], fd, rtol=1e-6, atol=1e-12)
-    with pytest.raises(ValueError, match=r"`enu` must have shape \(\.\.\., 3\), got \(2,\)"):
+    with pytest.raises(
+        ValueError, match=r"`enu` must have shape \(\.\.\., 3\), got \(2,\)"
+    ):
         enu_to_geodetic(np.zeros(2), HOME_R)
 
 
@@ -230,8 +255,12 @@ def test_preimage_recovery_planar_and_spatial():
     with pytest.raises(ValueError, match=r"at index \[3\] is not a PH quintic"):
         preimage_from_control_points(bad)
     with pytest.raises(ValueError, match="zero start speed"):
-        preimage_from_control_points(np.array([[0, 0], [0, 0], [1, 1], [2, 2], [3, 3], [4, 4.0]]))
-    with pytest.raises(ValueError, match=r"shape \(\.\.\., 6, 2\) or \(\.\.\., 6, 3\), got \(5, 2\)"):
+        preimage_from_control_points(
+            np.array([[0, 0], [0, 0], [1, 1], [2, 2], [3, 3], [4, 4.0]])
+        )
+    with pytest.raises(
+        ValueError, match=r"shape \(\.\.\., 6, 2\) or \(\.\.\., 6, 3\), got \(5, 2\)"
+    ):
         preimage_from_control_points(np.zeros((5, 2)))
 
 
@@ -242,8 +271,19 @@ def test_csv_positions_times_and_tangents(result2d, tmp_path):
     files = export_paths(load_paths(result2d, speed=12.0), "csv", tmp_path, dt=0.1)
     assert [f.split("/")[-1] for f in files] == ["A.csv", "B_2.csv"]
     rows = list(csv.DictReader(io.StringIO(Path(files[0]).read_text())))
-    assert list(rows[0]) == ["t", "x", "y", "z", "vx", "vy", "vz", "heading", "climb",
-                             "curvature", "torsion"]
+    assert list(rows[0]) == [
+        "t",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "heading",
+        "climb",
+        "curvature",
+        "torsion",
+    ]
     tab = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
     segs = segments(result2d, 0)
     length = sum(quad_length(cp) for cp in segs)
@@ -255,7 +295,9 @@ def test_csv_positions_times_and_tangents(result2d, tmp_path):
         got = np.array([tab["x"][j], tab["y"][j]])
         np.testing.assert_allclose(got, pos, atol=1e-8)
         np.testing.assert_allclose([tab["vx"][j], tab["vy"][j]], 10.0 * tan, atol=1e-7)
-        assert math.isclose(tab["heading"][j], math.degrees(math.atan2(tan[1], tan[0])), abs_tol=1e-6)
+        assert math.isclose(
+            tab["heading"][j], math.degrees(math.atan2(tan[1], tan[0])), abs_tol=1e-6
+        )
     assert np.all(tab["z"] == 0) and np.all(tab["torsion"] == 0)
     assert np.all(tab["curvature"][tab["t"] < 0.95] == 0)  # the straight part
     # B has no speed in the file: --speed 12 applies
@@ -279,8 +321,9 @@ def test_trajectory_3d_climb_and_torsion(result3d):
 
 def test_qgc_plan_structure_and_round_trip(result2d, tmp_path):
     paths = load_paths(result2d, speed=12.0)
-    files = export_paths(paths, "plan", tmp_path, home=HOME, spacing=2.0, altitude=30.0,
-                         takeoff=True)
+    files = export_paths(
+        paths, "plan", tmp_path, home=HOME, spacing=2.0, altitude=30.0, takeoff=True
+    )
     doc = json.loads(Path(files[0]).read_text())
     assert doc["fileType"] == "Plan" and doc["version"] == 1
     assert doc["groundStation"] == "QGroundControl"
@@ -300,8 +343,16 @@ def test_qgc_plan_structure_and_round_trip(result2d, tmp_path):
     length = sum(quad_length(cp) for cp in segs)
     wps = items[1:]
     assert len(wps) == math.ceil(length / 2.0 - 1e-9) + 1
-    lla = np.array([[math.radians(w["params"][4]), math.radians(w["params"][5]),
-                     HOME[2] + w["params"][6]] for w in wps])
+    lla = np.array(
+        [
+            [
+                math.radians(w["params"][4]),
+                math.radians(w["params"][5]),
+                HOME[2] + w["params"][6],
+            ]
+            for w in wps
+        ]
+    )
     enu = geodetic_to_enu(lla, HOME_R)
     for j, s in enumerate([*np.arange(len(wps) - 1) * 2.0, length]):
         pos, _ = point_at(segs, s)
@@ -310,7 +361,9 @@ def test_qgc_plan_structure_and_round_trip(result2d, tmp_path):
 
 def test_wpl_loads_with_pymavlink(result3d, tmp_path):
     mavwp = pytest.importorskip("pymavlink.mavwp")
-    (path,) = export_paths(load_paths(result3d), "wpl", tmp_path, home=HOME, spacing=4.0)
+    (path,) = export_paths(
+        load_paths(result3d), "wpl", tmp_path, home=HOME, spacing=4.0
+    )
     text = Path(path).read_text().splitlines()
     assert text[0] == "QGC WPL 110"
     assert all(len(line.split("\t")) == 12 for line in text[1:])
@@ -320,7 +373,7 @@ def test_wpl_loads_with_pymavlink(result3d, tmp_path):
     home = loader.wp(0)
     assert (home.seq, home.current, home.frame, home.command) == (0, 1, 0, 16)
     assert np.allclose([home.x, home.y, home.z], HOME)
-    (_, lla), = waypoints(load_paths(result3d), HOME, spacing=4.0)
+    ((_, lla),) = waypoints(load_paths(result3d), HOME, spacing=4.0)
     for i in range(1, n):
         w = loader.wp(i)
         assert (w.seq, w.frame, w.command, w.autocontinue) == (i, 3, 16, 1)
@@ -328,7 +381,9 @@ def test_wpl_loads_with_pymavlink(result3d, tmp_path):
     cp = segments(result3d, 0)
     pos, _ = point_at(cp, 8.0)
     w = loader.wp(3)  # s = 8 m
-    enu = geodetic_to_enu(np.array([math.radians(w.x), math.radians(w.y), HOME[2] + w.z]), HOME_R)
+    enu = geodetic_to_enu(
+        np.array([math.radians(w.x), math.radians(w.y), HOME[2] + w.z]), HOME_R
+    )
     np.testing.assert_allclose(enu, pos, atol=2e-5)
 
 
@@ -351,12 +406,15 @@ def test_geojson_rfc7946_structure(result2d, result3d, tmp_path):
         assert math.isclose(f["properties"]["length_m"], p.length)
         allc.append(coords)
     assert doc["features"][0]["properties"]["duration_s"] == pytest.approx(
-        doc["features"][0]["properties"]["length_m"] / 10.0)
+        doc["features"][0]["properties"]["length_m"] / 10.0
+    )
     assert doc["features"][1]["properties"]["speed_mps"] is None
     allc = np.concatenate(allc)
     bbox = doc["bbox"]
     assert len(bbox) == 6
-    assert np.all(allc >= np.array(bbox[:3]) - 1e-12) and np.all(allc <= np.array(bbox[3:]) + 1e-12)
+    assert np.all(allc >= np.array(bbox[:3]) - 1e-12) and np.all(
+        allc <= np.array(bbox[3:]) + 1e-12
+    )
 
 
 # ----------------------------------------------------------------- errors
@@ -366,15 +424,34 @@ def test_geojson_rfc7946_structure(result2d, result3d, tmp_path):
     ("mutate", "message"),
     [
         (lambda d: d.pop("vehicles"), "vehicles: must be a non-empty list"),
-        (lambda d: d["vehicles"][0].pop("name"), r"vehicles\[0\].name: must be a non-empty string"),
-        (lambda d: d["vehicles"][1].update(name="A"), r"vehicles\[1\].name: duplicate name 'A'"),
-        (lambda d: d["vehicles"][0].update(speed=-1), r"vehicles\[0\].speed: must be a positive number, got -1"),
-        (lambda d: d["vehicles"][0]["segments"][1]["control_points"].pop(),
-         r"vehicles\[0\].segments\[1\].control_points: must be numbers of shape \(6, 2\), got \(5, 2\)"),
-        (lambda d: d["vehicles"][0]["segments"].reverse(),
-         r"vehicles\[0\].segments\[1\]: does not start where segment 0 ends"),
-        (lambda d: d["vehicles"][1]["segments"][0]["control_points"][2].__setitem__(1, 3.0),
-         r"vehicles\[1\].segments: `control_points` at index \[0\] is not a PH quintic"),
+        (
+            lambda d: d["vehicles"][0].pop("name"),
+            r"vehicles\[0\].name: must be a non-empty string",
+        ),
+        (
+            lambda d: d["vehicles"][1].update(name="A"),
+            r"vehicles\[1\].name: duplicate name 'A'",
+        ),
+        (
+            lambda d: d["vehicles"][0].update(speed=-1),
+            r"vehicles\[0\].speed: must be a positive number, got -1",
+        ),
+        (
+            lambda d: d["vehicles"][0]["segments"][1]["control_points"].pop(),
+            r"vehicles\[0\].segments\[1\].control_points: must be numbers of shape "
+            r"\(6, 2\), got \(5, 2\)",
+        ),
+        (
+            lambda d: d["vehicles"][0]["segments"].reverse(),
+            r"vehicles\[0\].segments\[1\]: does not start where segment 0 ends",
+        ),
+        (
+            lambda d: d["vehicles"][1]["segments"][0]["control_points"][2].__setitem__(
+                1, 3.0
+            ),
+            r"vehicles\[1\].segments: `control_points` at index \[0\] is not a PH "
+            "quintic",
+        ),
     ],
     ids=["no-vehicles", "no-name", "duplicate", "speed", "shape", "gap", "not-ph"],
 )
@@ -389,18 +466,49 @@ def test_cli_export_refuses_existing_and_force(result2d, tmp_path, capsys):
     src = tmp_path / "result.json"
     src.write_text(json.dumps(result2d))
     out = tmp_path / "out"
-    args = ["export", str(src), "--format", "wpl", "--home", "47.4,8.5,400", "--out", str(out)]
+    args = [
+        "export",
+        str(src),
+        "--format",
+        "wpl",
+        "--home",
+        "47.4,8.5,400",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     assert sorted(p.name for p in out.iterdir()) == ["A.waypoints", "B_2.waypoints"]
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert err == f"phjax export: error: {out}: already holds A.waypoints, B_2.waypoints; use --force to overwrite\n"
+    assert (
+        err == f"phjax export: error: {out}: already holds A.waypoints, B_2.waypoints; "
+        "use --force to overwrite\n"
+    )
     assert main(args + ["--force"]) == 0
     capsys.readouterr()
     assert main(["export", str(src), "--format", "plan", "--out", str(out)]) == 2
-    assert capsys.readouterr().err == "phjax export: error: --home: is required for --format plan\n"
+    assert (
+        capsys.readouterr().err
+        == "phjax export: error: --home: is required for --format plan\n"
+    )
     assert main(["export", str(src), "--format", "csv", "--out", str(out)]) == 2
-    assert "vehicles[].speed: missing for B 2; pass --speed MPS" in capsys.readouterr().err
-    assert main(["export", str(src), "--format", "wpl", "--home", "91,0,0", "--out", str(out)]) == 2
+    assert (
+        "vehicles[].speed: missing for B 2; pass --speed MPS" in capsys.readouterr().err
+    )
+    assert (
+        main(
+            [
+                "export",
+                str(src),
+                "--format",
+                "wpl",
+                "--home",
+                "91,0,0",
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     assert "--home: latitude must lie in [-90, 90]" in capsys.readouterr().err

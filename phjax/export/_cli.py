@@ -28,12 +28,16 @@ def parse_home(text: str) -> tuple[float, float, float]:
         vals = ()
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise CLIError(
-            "--home", "", f"must be LAT,LON,ALT (degrees, degrees, metres), got {text!r}"
+            "--home",
+            "",
+            f"must be LAT,LON,ALT (degrees, degrees, metres), got {text!r}",
         )
     if not (-90 <= vals[0] <= 90 and -180 <= vals[1] <= 360):
         raise CLIError(
-            "--home", "", f"latitude must lie in [-90, 90] and longitude in [-180, 360], "
-            f"got {text!r}"
+            "--home",
+            "",
+            f"latitude must lie in [-90, 90] and longitude in [-180, 360], "
+            f"got {text!r}",
         )
     return vals
 
@@ -60,7 +64,8 @@ def run_export(args: argparse.Namespace) -> int:
         missing = [p.name for p in paths if p.speed is None]
         if missing:
             raise CLIError(
-                args.result, "vehicles[].speed",
+                args.result,
+                "vehicles[].speed",
                 f"missing for {', '.join(missing)}; pass --speed MPS",
             )
     out = prepare_out_dir(args.out, output_names(paths, args.format), force=args.force)
@@ -90,25 +95,57 @@ def add_export_parser(subparsers) -> argparse.ArgumentParser:
         description="Export the paths of a result.json / report.json. Local x, y, z "
         "are east, north, up at --home (WGS-84). Exit 0 ok, 2 bad input.",
     )
-    p.add_argument("result", help="result.json (phjax plan) or report.json (phjax mission)")
+    p.add_argument(
+        "result", help="result.json (phjax plan) or report.json (phjax mission)"
+    )
     p.add_argument("--format", required=True, choices=("csv", "plan", "wpl", "geojson"))
     p.add_argument(
-        "--home", metavar="LAT,LON,ALT",
+        "--home",
+        metavar="LAT,LON,ALT",
         help="home: latitude°, longitude°, altitude m (needed except for csv)",
     )
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
-    p.add_argument("--spacing", type=float, default=5.0, metavar="M",
-                   help="waypoint spacing along the path [m] (default 5)")
-    p.add_argument("--dt", type=float, default=0.1, metavar="S",
-                   help="CSV time step [s] (default 0.1)")
-    p.add_argument("--speed", type=float, default=None, metavar="MPS",
-                   help="airspeed for vehicles whose record has no speed")
-    p.add_argument("--altitude", type=float, default=0.0, metavar="M",
-                   help="height above home added to every point (plan, wpl, geojson)")
-    p.add_argument("--takeoff", action="store_true",
-                   help="start missions with NAV_TAKEOFF to the first waypoint's altitude")
-    p.add_argument("--firmware", choices=("px4", "ardupilot", "generic"), default="px4",
-                   help="firmwareType in the .plan (default px4)")
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="output folder (created)"
+    )
+    p.add_argument(
+        "--spacing",
+        type=float,
+        default=5.0,
+        metavar="M",
+        help="waypoint spacing along the path [m] (default 5)",
+    )
+    p.add_argument(
+        "--dt",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="CSV time step [s] (default 0.1)",
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        metavar="MPS",
+        help="airspeed for vehicles whose record has no speed",
+    )
+    p.add_argument(
+        "--altitude",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="height above home added to every point (plan, wpl, geojson)",
+    )
+    p.add_argument(
+        "--takeoff",
+        action="store_true",
+        help="start missions with NAV_TAKEOFF to the first waypoint's altitude",
+    )
+    p.add_argument(
+        "--firmware",
+        choices=("px4", "ardupilot", "generic"),
+        default="px4",
+        help="firmwareType in the .plan (default px4)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite existing files")
     p.set_defaults(func=run_export)
     return p

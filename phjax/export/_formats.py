@@ -142,7 +142,10 @@ def timed_trajectories(paths, *, dt: float = 0.1) -> tuple[Trajectory, ...]:
     dt = _positive("dt", dt)
     speeds = [_need_speed(p) for p in paths]
     times = [_grid(p.length / v, dt) for p, v in zip(paths, speeds, strict=True)]
-    s_list = [np.minimum(t * v, p.length) for p, t, v in zip(paths, times, speeds, strict=True)]
+    s_list = [
+        np.minimum(t * v, p.length)
+        for p, t, v in zip(paths, times, speeds, strict=True)
+    ]
     states = sample_paths(paths, s_list)
     out = []
     for p, t, v, st in zip(paths, times, speeds, states, strict=True):
@@ -190,8 +193,10 @@ def _home_rad(home) -> np.ndarray:
         raise ExportError("home", "", f"must be (lat°, lon°, alt m), got {home!r}")
     if not (-90 <= h[0] <= 90 and -180 <= h[1] <= 360):
         raise ExportError(
-            "home", "", f"latitude must lie in [-90, 90] and longitude in "
-            f"[-180, 360] degrees, got {h[0]:g}, {h[1]:g}"
+            "home",
+            "",
+            f"latitude must lie in [-90, 90] and longitude in "
+            f"[-180, 360] degrees, got {h[0]:g}, {h[1]:g}",
         )
     return np.array([np.radians(h[0]), np.radians(h[1]), h[2]])
 
@@ -223,7 +228,9 @@ def waypoints(paths, home, *, spacing: float = 5.0, altitude: float = 0.0):
         pts = np.column_stack([np.degrees(lla[:, 0]), lon, lla[:, 2] - home_r[2]])
         # 1e-10 degree (11 µm) and 1 µm: below the exactness of the conversion's
         # use, and no round-off noise such as 9.3e-10 m in the files
-        out.append((s, np.column_stack([np.round(pts[:, :2], 10), np.round(pts[:, 2], 6)])))
+        out.append(
+            (s, np.column_stack([np.round(pts[:, :2], 10), np.round(pts[:, 2], 6)]))
+        )
     return out
 
 
@@ -259,7 +266,9 @@ def qgc_plan(
         ``{"fileType": "Plan", "version": 1, ...}`` as QGroundControl writes it.
     """
     if firmware not in FIRMWARE:
-        raise ExportError("firmware", "", f"must be one of {sorted(FIRMWARE)}, got {firmware!r}")
+        raise ExportError(
+            "firmware", "", f"must be one of {sorted(FIRMWARE)}, got {firmware!r}"
+        )
     items = []
     for j, (cmd, params) in enumerate(_items(lla, takeoff)):
         items.append(
@@ -324,7 +333,9 @@ def geojson(paths, home, *, spacing: float = 5.0, altitude: float = 0.0) -> dict
     """
     h0 = float(np.asarray(home, dtype=float)[2]) if np.size(home) == 3 else 0.0
     features, allpts = [], []
-    for p, (_, lla) in zip(paths, waypoints(paths, home, spacing=spacing, altitude=altitude), strict=True):
+    for p, (_, lla) in zip(
+        paths, waypoints(paths, home, spacing=spacing, altitude=altitude), strict=True
+    ):
         coords = np.column_stack([lla[:, 1], lla[:, 0], lla[:, 2] + h0])
         allpts.append(coords)
         features.append(
@@ -351,7 +362,9 @@ def _file_stem(name: str) -> str:
 def output_names(paths, fmt: str) -> list[str]:
     """File names :func:`export_paths` writes for ``fmt``."""
     if fmt not in FORMATS:
-        raise ExportError("format", "", f"must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        raise ExportError(
+            "format", "", f"must be one of {', '.join(FORMATS)}, got {fmt!r}"
+        )
     if fmt == "geojson":
         return ["paths.geojson"]
     ext = {"csv": ".csv", "plan": ".plan", "wpl": ".waypoints"}[fmt]
@@ -359,7 +372,9 @@ def output_names(paths, fmt: str) -> list[str]:
     for i, n in enumerate(names):
         if n in names[:i]:
             raise ExportError(
-                paths[i].name, "name", f"gives the same file name {n!r} as another vehicle"
+                paths[i].name,
+                "name",
+                f"gives the same file name {n!r} as another vehicle",
             )
     return names
 

@@ -115,7 +115,9 @@ def _vehicle(src: str, i: int, rec, dim_hint) -> tuple[str, np.ndarray, float | 
         raise ExportError(src, where, f"must be an object, got {type(rec).__name__}")
     name = rec.get("name")
     if not isinstance(name, str) or not name.strip():
-        raise ExportError(src, f"{where}.name", f"must be a non-empty string, got {name!r}")
+        raise ExportError(
+            src, f"{where}.name", f"must be a non-empty string, got {name!r}"
+        )
     segs = rec.get("segments")
     if not isinstance(segs, list) or not segs:
         raise ExportError(src, f"{where}.segments", "must be a non-empty list")
@@ -174,7 +176,9 @@ def load_paths(source, *, speed: float | None = None) -> tuple[VehiclePath, ...]
         raise ExportError(src, "", "must be a JSON object with a 'vehicles' list")
     vehicles = data.get("vehicles")
     if not isinstance(vehicles, list) or not vehicles:
-        raise ExportError(src, "vehicles", "must be a non-empty list of vehicle records")
+        raise ExportError(
+            src, "vehicles", "must be a non-empty list of vehicle records"
+        )
     dim = data.get("dimension")
     if dim is not None and dim not in (2, 3):
         raise ExportError(src, "dimension", f"must be 2 or 3, got {dim!r}")
@@ -269,7 +273,9 @@ def sample_paths(paths, s_list) -> list[dict]:
         s = np.asarray(s, dtype=float)
         ss.append(np.concatenate([s, np.full(nm - len(s), s[-1] if len(s) else 0.0)]))
     dtype = paths[0].curves.dtype
-    curves = PHQuintic(jnp.asarray(np.stack(cps), dtype), jnp.asarray(np.stack(pres), dtype))
+    curves = PHQuintic(
+        jnp.asarray(np.stack(cps), dtype), jnp.asarray(np.stack(pres), dtype)
+    )
     res = _chain_states_batched(
         curves, jnp.asarray(np.stack(masks)), jnp.asarray(np.stack(ss), dtype)
     )

@@ -132,7 +132,9 @@ def _rebuild(p0: np.ndarray, pre: np.ndarray) -> np.ndarray:
             ],
             axis=-2,
         )
-    return np.concatenate([p0[..., None, :], p0[..., None, :] + np.cumsum(h, -2) / 5], -2)
+    return np.concatenate(
+        [p0[..., None, :], p0[..., None, :] + np.cumsum(h, -2) / 5], -2
+    )
 
 
 def preimage_from_control_points(
