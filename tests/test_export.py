@@ -512,3 +512,23 @@ def test_cli_export_refuses_existing_and_force(result2d, tmp_path, capsys):
         == 2
     )
     assert "--home: latitude must lie in [-90, 90]" in capsys.readouterr().err
+
+
+def test_float32_paths_and_no_retrace(result2d):
+    from phjax.export import VehiclePath
+    from phjax.export._paths import _chain_states_batched
+
+    (p64,) = load_paths({"vehicles": result2d["vehicles"][:1]})
+    (t64,) = timed_trajectories([p64], dt=0.1)
+    size = _chain_states_batched._cache_size()
+    timed_trajectories([p64], dt=0.11)  # same padded shapes: no new compile
+    assert _chain_states_batched._cache_size() == size
+    c32 = PHQuintic(
+        jnp.asarray(p64.curves.control_points, jnp.float32),
+        jnp.asarray(p64.curves.preimage, jnp.float32),
+    )
+    p32 = VehiclePath(p64.name, c32, p64.speed, p64.lengths)
+    (t32,) = timed_trajectories([p32], dt=0.1)
+    assert t32.position.dtype == np.float32
+    np.testing.assert_allclose(t32.position, t64.position, atol=2e-5)
+    np.testing.assert_allclose(t32.curvature, t64.curvature, atol=2e-4)

@@ -123,7 +123,7 @@ def _grid(total: float, step: float) -> np.ndarray:
 def _to3(x: np.ndarray) -> np.ndarray:
     if x.shape[-1] == 3:
         return x
-    return np.concatenate([x, np.zeros(x.shape[:-1] + (1,))], axis=-1)
+    return np.concatenate([x, np.zeros(x.shape[:-1] + (1,), dtype=x.dtype)], axis=-1)
 
 
 def timed_trajectories(paths, *, dt: float = 0.1) -> tuple[Trajectory, ...]:
