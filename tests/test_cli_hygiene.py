@@ -114,7 +114,7 @@ def test_plan_refuses_existing_output_before_planning(tmp_path, capsys):
     )
     assert (
         capsys.readouterr().err
-        == "phjax plan: error: --seed: must lie in [0, 2**31), got -1\n"
+        == "phjax plan: error: --seed must lie in [0, 2**31), got -1\n"
     )
     assert not (tmp_path / "n").exists()  # bad input creates nothing
 

@@ -2,7 +2,7 @@
 figures, print a summary.
 
 ``phjax plan SCENARIO --out DIR [--method gradient|thesis] [--seed N]
-[--precision 32|64] [--no-figures] [--force]``
+[--precision 32|64] [--no-figures] [--time-limit S] [--force]``
 
 Exit status: 0 when the plan is certified feasible, 1 when it is not (the result
 is still written), 2 on bad input (an invalid scenario file, an unusable output
@@ -59,6 +59,15 @@ def _configure(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--no-figures", action="store_true", help="write result.json only"
+    )
+    parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="budget of the escalation ladder: an uncertified plan is retried "
+        "with more restarts, steps and segments while time is left (default 60; "
+        "0 disables)",
     )
     parser.add_argument(
         "--force", action="store_true", help="overwrite an earlier run's files"
@@ -133,14 +142,21 @@ def run_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)  # ScenarioError: one line, exit 2
     seed = scenario.options.seed if args.seed is None else args.seed
     if not 0 <= seed < 2**31:
-        raise CLIError("--seed", "", f"must lie in [0, 2**31), got {seed}")
+        raise CLIError(f"--seed must lie in [0, 2**31), got {seed}")
+    if not args.time_limit >= 0:
+        raise CLIError(f"--time-limit must be a number >= 0, got {args.time_limit}")
     out = prepare_out_dir(
         args.out, _output_files(scenario, not args.no_figures), force=args.force
     )
 
     from ._swarm import PlanConfig, plan_swarm
 
-    result = plan_swarm(scenario, method=args.method, config=PlanConfig(seed=seed))
+    config = PlanConfig(seed=seed, time_limit=args.time_limit)
+
+    def progress(msg):
+        print(f"phjax plan: {msg}", file=sys.stderr, flush=True)
+
+    result = plan_swarm(scenario, method=args.method, config=config, progress=progress)
     data = result_with_speeds(result.to_dict(), scenario)
     path = atomic_write_text(
         os.path.join(out, "result.json"),

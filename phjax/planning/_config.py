@@ -26,6 +26,10 @@ _DATA = [
     "init_gain",
     "init_spread",
     "chain_threshold",
+    "refine_tolerance",
+    "refine_curvature_slack",
+    "refine_clearance_slack",
+    "refine_separation_slack",
     "seed",
 ]
 _META = [
@@ -39,6 +43,10 @@ _META = [
     "polish_steps",
     "projection_steps",
     "enclose_boxes",
+    "refine_samples",
+    "refine_outer_steps",
+    "refine_inner_steps",
+    "time_limit",
 ]
 
 
@@ -87,7 +95,24 @@ class PlanConfig:
             ``(1 + chain_threshold)`` times its Dubins length (the lower bound)
             is re-planned as a chain too, and the shorter certified plan kept;
             ``inf`` disables (chains then only replace failing segments).
+        refine_samples: samples per segment (and time samples) of the
+            constrained solve's constraints (static).
+        refine_outer_steps: multiplier updates of the constrained solve after
+            the penalty stage; 0 disables it (static).
+        refine_inner_steps: L-BFGS iterations per multiplier update (static).
+        refine_tolerance: largest sampled violation the constrained solve
+            accepts (relative units: curvature over the bound, distances over
+            the chord scale).
+        refine_curvature_slack, refine_clearance_slack, refine_separation_slack:
+            the constrained solve's tightening of the bounds (relative for
+            curvature and torsion, metres for distances) so that the exact
+            certificate passes between the samples.
         seed: seed of the restarts' random perturbations.
+        time_limit: wall-clock budget [s] of the escalation ladder: a swarm
+            that fails certification is re-planned at the next level (new
+            seed and wider slacks, more restarts and steps, one more
+            segment) while time is left; ``None``: no escalation (host-side,
+            never traced).
     """
 
     num_steps: int = 400
@@ -115,7 +140,15 @@ class PlanConfig:
     init_gain: float | jax.Array = 1.2
     init_spread: float | jax.Array = 0.35
     chain_threshold: float | jax.Array = 0.03
+    refine_samples: int = 96
+    refine_outer_steps: int = 12
+    refine_inner_steps: int = 40
+    refine_tolerance: float | jax.Array = 1.0e-7
+    refine_curvature_slack: float | jax.Array = 0.005
+    refine_clearance_slack: float | jax.Array = 0.05
+    refine_separation_slack: float | jax.Array = 0.08
     seed: int | jax.Array = 0
+    time_limit: float | None = 60.0
 
     def __post_init__(self):
         if not isinstance(self.num_steps, int) or self.num_steps < 1:
@@ -137,6 +170,12 @@ class PlanConfig:
         if not isinstance(self.certify_samples, int) or self.certify_samples < 2:
             raise ValueError(
                 f"`certify_samples` must be an int >= 2, got {self.certify_samples!r}"
+            )
+        if self.time_limit is not None and not (
+            isinstance(self.time_limit, (int, float)) and self.time_limit >= 0
+        ):
+            raise ValueError(
+                f"`time_limit` must be None or a number >= 0, got {self.time_limit!r}"
             )
         for name in ("num_samples", "num_time_samples", "energy_nodes"):
             v = getattr(self, name)
