@@ -532,3 +532,21 @@ def test_float32_paths_and_no_retrace(result2d):
     assert t32.position.dtype == np.float32
     np.testing.assert_allclose(t32.position, t64.position, atol=2e-5)
     np.testing.assert_allclose(t32.curvature, t64.curvature, atol=2e-4)
+
+
+def test_planner_results_load_with_their_exact_lengths():
+    """Real `phjax plan` outputs (thesis-2d, thesis-3d incl. a 3-segment chain):
+    the recovered preimages give the planner's own exact lengths."""
+    data = json.loads(
+        (Path(__file__).parent / "data" / "planned_results.json").read_text()
+    )
+    for key in ("2d", "3d"):
+        paths = load_paths(data[key])
+        for p, rec in zip(paths, data[key]["vehicles"], strict=True):
+            assert p.speed == rec["speed"] == 15.0
+            assert math.isclose(p.length, rec["length"], rel_tol=1e-12)
+            segs = [np.asarray(s["control_points"]) for s in rec["segments"]]
+            np.testing.assert_allclose(p.curves.control_points, segs, atol=1e-9)
+            assert math.isclose(
+                p.length, sum(quad_length(c) for c in segs), rel_tol=1e-12
+            )

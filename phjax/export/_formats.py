@@ -411,7 +411,7 @@ def export_paths(
         texts = [trajectory_csv(tr) for tr in timed_trajectories(paths, dt=dt)]
     elif fmt == "geojson":
         doc = geojson(paths, home, spacing=spacing, altitude=altitude)
-        texts = [json.dumps(doc, indent=1, allow_nan=False) + "\n"]
+        texts = [json.dumps(doc, allow_nan=False) + "\n"]  # compact: long lines
     else:
         wps = waypoints(paths, home, spacing=spacing, altitude=altitude)
         if fmt == "plan":
