@@ -250,6 +250,12 @@ def test_preimage_recovery_planar_and_spatial():
     pres = preimage_from_control_points(cps)
     rebuilt = PHQuintic.from_preimage(jnp.asarray(cps[:, 0]), jnp.asarray(pres))
     np.testing.assert_allclose(rebuilt.control_points, cps, atol=1e-9)
+    # float32-written files far from the origin still load (round-off ~1e-7 |P|)
+    far = (cps + [3000.0, -2000.0, 500.0]).astype(np.float32).astype(float)
+    rebuilt = PHQuintic.from_preimage(
+        jnp.asarray(far[:, 0]), jnp.asarray(preimage_from_control_points(far))
+    )
+    np.testing.assert_allclose(rebuilt.control_points, far, atol=3e-3)
     bad = cps.copy()
     bad[3, 2] += [0.5, 0.0, 0.0]
     with pytest.raises(ValueError, match=r"at index \[3\] is not a PH quintic"):

@@ -145,8 +145,9 @@ def preimage_from_control_points(
     Args:
         control_points: ``(*batch, 6, dim)`` with dim 2 or 3, real.
         rtol: accepted mismatch between the given control points and those
-            rebuilt from the recovered preimage, relative to the control
-            polygon's extent (1e-6 accepts float32-written files).
+            rebuilt from the recovered preimage, relative to the larger of the
+            control polygon's extent, the largest coordinate and 1 m (1e-6
+            accepts float32-written files).
         name: the argument name used in error messages.
 
     Returns:
@@ -184,7 +185,10 @@ def preimage_from_control_points(
         )
     pre = _planar(h) if dim == 2 else _spatial(h)
     err = np.max(np.abs(_rebuild(flat[:, 0], pre) - flat), axis=(-2, -1))
-    bad = np.flatnonzero(~(err <= rtol * np.maximum(scale, 1.0)))
+    # relative to the extent and to the coordinates' size (float32 files far
+    # from the origin carry absolute round-off ~1e-7 |P|)
+    size = np.maximum(np.maximum(scale, np.max(np.abs(flat), axis=(-2, -1))), 1.0)
+    bad = np.flatnonzero(~(err <= rtol * size))
     if bad.size:
         i = bad[0]
         raise ValueError(
