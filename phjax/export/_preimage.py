@@ -12,7 +12,8 @@ hodograph coefficients (SPEC_PH §4.1, §5.1):
   ``A0`` solves ``A i A* = h0`` with the gauge ``φ = 0`` (the preimage is unique
   up to ``A -> A e^{iφ}``); ``A2 = A(h4, θ)``; for each ``θ`` on a grid ``A1`` is the
   least-squares solution of ``q(A0, A1) = h1``, ``q(A1, A2) = h3``; the best ``θ``
-  is polished by Gauss-Newton on all 15 equations.
+  (1° grid, retried on a 0.125° grid where that fails) is polished by
+  Gauss-Newton on all 15 equations.
 
 Either way the result is checked by rebuilding the control points; a curve
 that is not a PH quintic (or a degenerate one with zero end speed) is refused.
@@ -183,12 +184,20 @@ def preimage_from_control_points(
             f"`{name}` at index {_index(bad[0], batch)} has zero start speed "
             "(P1 == P0): not a regular PH quintic"
         )
-    pre = _planar(h) if dim == 2 else _spatial(h)
-    err = np.max(np.abs(_rebuild(flat[:, 0], pre) - flat), axis=(-2, -1))
-    # relative to the extent and to the coordinates' size (float32 files far
-    # from the origin carry absolute round-off ~1e-7 |P|)
+    # tolerance relative to the extent and to the coordinates' size (float32
+    # files far from the origin carry absolute round-off ~1e-7 |P|)
     size = np.maximum(np.maximum(scale, np.max(np.abs(flat), axis=(-2, -1))), 1.0)
+
+    def rebuild_error(pre):
+        return np.max(np.abs(_rebuild(flat[:, 0], pre) - flat), axis=(-2, -1))
+
+    pre = _planar(h) if dim == 2 else _spatial(h)
+    err = rebuild_error(pre)
     bad = np.flatnonzero(~(err <= rtol * size))
+    if dim == 3 and bad.size:  # rare: the 1° grid missed the basin; refine 8x
+        pre[bad] = _spatial(h[bad], grid=2880, iters=12)
+        err = rebuild_error(pre)
+        bad = np.flatnonzero(~(err <= rtol * size))
     if bad.size:
         i = bad[0]
         raise ValueError(
