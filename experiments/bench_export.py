@@ -36,7 +36,8 @@ def run(quick: bool = False) -> dict:
     from phjax.export._paths import VehiclePath
 
     rng = np.random.default_rng(0)
-    n_seg = 200 if quick else 2000
+    n_seg = 10 if quick else 2000
+    rep = 1 if quick else 3
     q = rng.normal(size=(4, n_seg, 3)) * 10
     ang = rng.uniform(0, 2 * np.pi, (2, n_seg))
     cp3 = np.asarray(
@@ -53,14 +54,14 @@ def run(quick: bool = False) -> dict:
         "quick": quick,
     }
     out["preimage_spatial_segments_per_s"] = n_seg / _best(
-        lambda: phjax.preimage_from_control_points(cp3), repeat=3
+        lambda: phjax.preimage_from_control_points(cp3), repeat=rep
     )
     out["preimage_planar_segments_per_s"] = n_seg / _best(
-        lambda: phjax.preimage_from_control_points(cp2), repeat=3
+        lambda: phjax.preimage_from_control_points(cp2), repeat=rep
     )
 
-    # 8 vehicles x 4 segments, 4096 samples each
-    n_veh, n_k, n_s = 8, 4, 1024 if quick else 4096
+    # 8 vehicles x 4 segments, 4096 samples each (quick: 1 x 1, 16)
+    n_veh, n_k, n_s = (1, 1, 16) if quick else (8, 4, 4096)
     pre = rng.normal(size=(n_veh, n_k, 3, 4)) + [0, 2.0, 0, 0]
     paths = []
     for i in range(n_veh):
@@ -87,16 +88,16 @@ def run(quick: bool = False) -> dict:
         n_veh * n_s / _best(lambda: sample_paths(paths, s_list))
     )
 
-    n_pts = 10_000 if quick else 1_000_000
+    n_pts = 1000 if quick else 1_000_000
     enu = rng.uniform(-10e3, 10e3, (n_pts, 3)) * [1, 1, 0.05]
     home = np.array([np.radians(47.397742), np.radians(8.545594), 488.0])
     out["enu_to_geodetic_numpy_points_per_s"] = n_pts / _best(
-        lambda: enu_to_geodetic(enu, home), repeat=3
+        lambda: enu_to_geodetic(enu, home), repeat=rep
     )
     f = jax.jit(enu_to_geodetic)
     ej, hj = jnp.asarray(enu), jnp.asarray(home)
     out["enu_to_geodetic_jax_points_per_s"] = n_pts / _best(
-        lambda: f(ej, hj).block_until_ready(), repeat=3
+        lambda: f(ej, hj).block_until_ready(), repeat=rep
     )
     back = geodetic_to_enu(enu_to_geodetic(enu, home), home)
     out["round_trip_max_error_m_10km"] = float(np.max(np.abs(back - enu)))

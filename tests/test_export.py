@@ -212,14 +212,13 @@ def test_geodesy_jax_jit_dtype_and_gradient():
     got = f(jnp.asarray(enu), jnp.asarray(HOME_R))
     np.testing.assert_allclose(got, enu_to_geodetic(enu, HOME_R), rtol=0, atol=1e-8)
     assert got.dtype == jnp.float64
-    g32 = enu_to_geodetic(
+    g32 = f(  # jitted: one compile, not op-by-op
         jnp.asarray(enu, jnp.float32), jnp.asarray(HOME_R, jnp.float32)
     )
     assert g32.dtype == jnp.float32
     # d(height)/d(up) = cos(angle between the normals) ~ 1; finite, vs finite difference
-    jac = jax.jacfwd(lambda e: enu_to_geodetic(e, jnp.asarray(HOME_R)))(
-        jnp.asarray(enu[0])
-    )
+    jac_fn = jax.jit(jax.jacfwd(lambda e: enu_to_geodetic(e, jnp.asarray(HOME_R))))
+    jac = jac_fn(jnp.asarray(enu[0]))
     h = 1e-3
     fd = (
         enu_to_geodetic(enu[0] + [0, 0, h], HOME_R)
@@ -556,3 +555,15 @@ def test_planner_results_load_with_their_exact_lengths():
             assert math.isclose(
                 p.length, sum(quad_length(c) for c in segs), rel_tol=1e-12
             )
+
+
+def test_bench_export_quick_smoke():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "bench_export.py"
+    spec = importlib.util.spec_from_file_location("bench_export", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.run(quick=True)
+    assert out["round_trip_max_error_m_10km"] < 1e-6
+    assert all(out[k] > 0 for k in out if k.endswith("_per_s"))
