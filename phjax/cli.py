@@ -101,5 +101,6 @@ def main(argv=None) -> int:
         enable_compilation_cache()
     return run_verb(args.command, args.func, args, debug=args.debug)
 
+
 if __name__ == "__main__":
     sys.exit(main())
