@@ -11,9 +11,8 @@ import numpy as np
 def configs(quick: bool):
     from phjax.planning import PlanConfig
 
-    if quick:
-        return PlanConfig(num_steps=30, num_restarts=1, max_segments=1)
-    return PlanConfig(num_steps=500, num_restarts=12, max_segments=2, seed=0)
+    # the defaults, as a user runs them; quick mode only smoke-tests the script
+    return PlanConfig.preset("smoke" if quick else "default")
 
 
 def run_scenario(name: str, quick: bool, thesis_numbers: dict) -> dict:

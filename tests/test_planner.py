@@ -240,7 +240,7 @@ def test_plan_is_invariant_to_rigid_motion(planned):
 
 def test_infeasible_problem_reports_violations():
     s = _scenario(kmax=0.02)  # turning radius 50 m: cannot fit in the box
-    r = plan_swarm(s, config=CFG)
+    r = plan_swarm(s, config=dataclasses.replace(CFG, time_limit=None))
     assert not r.feasible
     assert r.margins["curvature"] < 0
     assert any(v.startswith("curvature: ") for v in r.violations)
@@ -256,7 +256,12 @@ def test_infeasible_problem_reports_violations():
 def test_result_dict_contract_and_atomic_save(planned, tmp_path):
     s, r = planned
     d = r.to_dict()
-    assert CONTRACT <= set(d) and set(d) - CONTRACT <= {"violations", "iterations"}
+    assert CONTRACT <= set(d) and set(d) - CONTRACT <= {
+        "violations",
+        "iterations",
+        "escalation",
+    }
+    assert d["escalation"] == {"level": 0, "label": "default"}
     assert set(d["margins"]) == {
         "curvature",
         "torsion",
@@ -405,3 +410,55 @@ def test_float32_certificate_and_solver_gradient_agree_with_float64(planned):
     np.testing.assert_allclose(t32[0], t64[0], rtol=1e-4)
     scale = np.abs(np.asarray(g64.log_gains)).max()
     np.testing.assert_allclose(g32.log_gains, g64.log_gains, atol=1e-3 * scale)
+
+
+@_PLANNED
+def test_escalation_retries_and_reports_its_level(planned, monkeypatch, tmp_path):
+    """A swarm that the first level fails is re-planned one level up and the
+    result (and result.json) say which level certified it."""
+    import phjax.planning._swarm as swarm_mod
+
+    s, r0 = planned
+    assert r0.feasible and r0.level == 0
+    weak = PlanConfig.preset("smoke", num_steps=1, time_limit=60.0)
+    ladder = (("crippled", weak, 1), ("the defaults", CFG, 1))
+    monkeypatch.setattr(swarm_mod, "_escalation_levels", lambda cfg, k: ladder)
+    lines = []
+    r = plan_swarm(s, config=weak, progress=lines.append)
+    assert r.feasible and r.level == 1 and r.level_label == "the defaults"
+    assert any("level 1 (the defaults)" in x for x in lines), lines
+    np.testing.assert_allclose(r.length, r0.length, rtol=1e-9)
+    save_result(r, tmp_path / "result.json")
+    d = json.loads((tmp_path / "result.json").read_text())
+    assert d["escalation"] == {"level": 1, "label": "the defaults"}
+    # no time left: no escalation, the failing plan is reported as it is
+    r_none = plan_swarm(s, config=dataclasses.replace(weak, time_limit=0.0))
+    assert r_none.level == 0 and not r_none.feasible and r_none.violations
+
+
+def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():
+    """Independence: a vehicle's plan does not depend on vehicles that cannot
+    interact with it (no equal arrival, far apart)."""
+    rng = np.random.default_rng(3)
+    lone = _vehicle("lone", (0.0, 0.0), 80.0, (6.0, 30.0), 120.0)
+    others = tuple(
+        _vehicle(
+            f"far{i}",
+            (300.0 + 80.0 * (i % 10), 100.0 * (i // 10)),
+            rng.uniform(0, 360),
+            (310.0 + 80.0 * (i % 10), 100.0 * (i // 10) + 35.0),
+            rng.uniform(0, 360),
+        )
+        for i in range(50)
+    )
+    opts = ScenarioOptions(equal_length=False, max_segments=1)
+    alone = plan_swarm(Scenario("alone", 2, (lone,), (), opts), config=CFG)
+    crowd = plan_swarm(Scenario("crowd", 2, (lone, *others), (), opts), config=CFG)
+    assert alone.feasible
+    c = crowd.certificate
+    assert c.curvature_margin[0] >= 0 and c.clearance_margin[0] >= 0
+    np.testing.assert_allclose(crowd.length[0], alone.length[0], rtol=5e-3)
+    # the lone vehicle's plan passes the independent dense check in the crowd too
+    t = np.linspace(0.0, 1.0, 20001)
+    cp = np.asarray(crowd.curves.control_points)[0, 0]
+    assert np.max(np.abs(_np_signed_curvature(cp, t))) <= 1 / 3 + 1e-9

@@ -26,7 +26,10 @@ SCRIPT = textwrap.dedent(
         for i in range(3)
     ]
     prob = stack_problems(scen)
-    cfg = PlanConfig(num_steps=20, num_restarts=2, max_segments=1)
+    # sharding of the swarm axis; the per-swarm constrained refinement has no
+    # cross-swarm communication, so it is left out to keep the compile short
+    cfg = PlanConfig(num_steps=20, num_restarts=2, max_segments=1,
+                     refine_outer_steps=0)
     two = plan_problems(prob, config=cfg)
     one = plan_problems(prob, config=cfg, devices=jax.devices()[:1])
     a = np.asarray(two["curves"].control_points)

@@ -108,11 +108,11 @@ class PlanConfig:
             curvature and torsion, metres for distances) so that the exact
             certificate passes between the samples.
         seed: seed of the restarts' random perturbations.
-        time_limit: wall-clock budget [s] of the escalation ladder: a swarm
-            that fails certification is re-planned at the next level (new
-            seed and wider slacks, more restarts and steps, one more
-            segment) while time is left; ``None``: no escalation (host-side,
-            never traced).
+        time_limit: solving-time budget [s] of the escalation ladder (compile
+            time not counted): a swarm that fails certification is re-planned
+            at the next level (new seed and wider slacks, more restarts and
+            steps, one more segment) while the solves so far took less;
+            ``None``: no escalation (host-side, never traced).
     """
 
     num_steps: int = 400
@@ -184,10 +184,12 @@ class PlanConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides) -> PlanConfig:
-        """A named configuration: ``"default"`` (the defaults) or ``"fast"``
+        """A named configuration: ``"default"`` (the defaults), ``"fast"``
         (single segments, 2 restarts, 150 penalty steps, a shorter constrained
         refinement and no escalation: for throughput when the scenarios are
-        easy; check ``feasible``).
+        easy; check ``feasible``) or ``"smoke"`` (30 penalty steps, one
+        restart, no refinement or escalation: a quick run of a script's
+        plumbing, not for results).
 
         Raises:
             ValueError: for an unknown name.
@@ -200,6 +202,13 @@ class PlanConfig:
                 max_segments=1,
                 refine_outer_steps=6,
                 refine_inner_steps=25,
+                time_limit=None,
+            ),
+            "smoke": dict(
+                num_steps=30,
+                num_restarts=1,
+                max_segments=1,
+                refine_outer_steps=0,
                 time_limit=None,
             ),
         }

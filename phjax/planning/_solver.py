@@ -561,7 +561,7 @@ def _stage2_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
     return jax.tree_util.tree_map(pick, dub, split)
 
 
-def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
+def _constraints(params, problem, n_seg, cfg: PlanConfig, branch, t_extra=None):
     """Objective and constraint arrays of one swarm for the constrained solve.
 
     Returns:
@@ -570,7 +570,10 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
         tightened by ``refine_curvature_slack``, clearance and separation short
         of the required distance plus ``refine_*_slack``, relative to the chord
         scale) and equalities ``h = 0`` (equal arrival, curvature jumps at the
-        joints). Masked entries are constant (``-1`` or ``0``).
+        joints). Masked entries are constant (``-1`` or ``0``). ``t_extra``
+        ``(A, K, E)``: more parameters per segment where curvature and torsion
+        are bounded too (near their exact maximisers: torsion spikes between
+        uniform samples).
     """
     curves, _ = _vehicle_chains(_physical(params, problem), problem, n_seg, branch)
     dtype = curves.dtype
@@ -590,6 +593,13 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
     kscale = 1.0 - cfg.refine_curvature_slack
     gk = jnp.where(on, kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0,
                    -1.0)
+    if t_extra is not None:
+        _, k_e, tau_e, _ = sampled_geometry(curves, t_extra)
+        kappa, tau = (jnp.concatenate([kappa, k_e], -1),
+                      jnp.concatenate([tau, tau_e], -1))
+        gk = jnp.where(
+            on, kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0, -1.0
+        )
     parts = [gk.reshape(-1)]
     if problem.start.shape[-1] == 3:
         gt = jnp.abs(tau) / (problem.max_torsion * kscale)[:, None, None] - 1.0
@@ -618,6 +628,21 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch):
     return cost, g, h
 
 
+def _maximiser_samples(params, problem, n_seg, branch):
+    """``(A, K, E)`` parameters around each segment's exact maximisers of
+    ``|κ|`` (and ``|τ|`` in 3D) at ``params``: ``t* + {0, ±0.005, ±0.02}``."""
+    from .. import max_curvature, max_torsion
+
+    curves, _ = _vehicle_chains(_physical(params, problem), problem, n_seg, branch)
+    _, tk = max_curvature(curves, return_param=True)
+    stars = [tk]
+    if problem.start.shape[-1] == 3:
+        stars.append(max_torsion(curves, return_param=True)[1])
+    offs = jnp.asarray([0.0, -0.005, 0.005, -0.02, 0.02], dtype=tk.dtype)
+    t = jnp.concatenate([ts[..., None] + offs for ts in stars], -1)
+    return jnp.clip(t, 0.0, 1.0)
+
+
 def _refine(params, problems, n_seg, branch, cfg: PlanConfig):
     """Constrained solve (augmented Lagrangian, L-BFGS inside) from the penalty
     solver's iterate, per swarm ``(N, A, ...)``: drives every sampled violation
@@ -630,8 +655,10 @@ def _refine(params, problems, n_seg, branch, cfg: PlanConfig):
     )
 
     def one(p, q, k, b):
+        t_extra = jax.lax.stop_gradient(_maximiser_samples(p, q, k, b))
+
         def fgh(x):
-            return _constraints(x, q, k, cfg, b)
+            return _constraints(x, q, k, cfg, b, t_extra)
 
         r = minimize_constrained(fgh, p, config=al, has_constraints=True)
         # keep the start where the solve made it worse (never a NaN iterate)

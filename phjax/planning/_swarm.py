@@ -18,27 +18,44 @@ Entry points
   without building per-swarm result objects.
 
 Method ``"gradient"`` (default); the kernel is :mod:`._solver`. Decision
-variables per vehicle: log end-derivative magnitudes (one per end, chord units),
-spatial free angles ``(Δ1, Δ2)`` per segment, the planar branch (the
-minimum-energy one of the four at the current iterate; the choice carries no
-gradient) and, for chains, the intermediate poses (position, heading/climb,
-magnitude). Objective: bending energy and length plus penalties (curvature/torsion
-excess over slightly reduced bounds, clearance and separation below the required
-distance plus a slack, the equal-arrival residual, the curvature jumps at the
-joints of chains) whose weight grows geometrically over the ``num_steps`` Adam
-steps (penalty continuation) inside one ``lax.scan``. ``num_restarts`` seeded
-initialisations run side by side; the best (feasible on the sampled checks first,
-then lowest cost) is kept, lengths are equalised by a monotone shift of the log
-magnitudes, chains are projected exactly onto curvature continuity (G²) and equal
-lengths (:mod:`._project`), and the result is certified
-(:func:`phjax.planning._certify.certify`, a separate compiled call).
+variables per vehicle: log end-derivative magnitudes (one per end, in units of
+the vehicle's own chord), spatial free angles ``(Δ1, Δ2)`` per segment, the
+planar branch (the minimum-energy one of the four at the current iterate; the
+choice carries no gradient) and, for chains, the intermediate poses (position,
+heading/climb, magnitude). The solve has three parts:
+
+1. **Penalty stage** (global search): bending energy and length plus penalties
+   (curvature/torsion excess over slightly reduced bounds, clearance and
+   separation below the required distance plus a slack, the equal-arrival
+   residual, the curvature jumps at the joints of chains) whose weight grows
+   geometrically over ``num_steps`` Adam steps inside one ``lax.scan``;
+   ``num_restarts`` seeded initialisations run side by side. The best restart
+   is kept per swarm, and per vehicle for vehicles that cannot interact with
+   any other (no equal arrival, bounding boxes of their control polygons apart
+   by more than the sum of safety radii).
+2. **Constrained refinement** (:mod:`._auglag`): an augmented Lagrangian with
+   one multiplier per sampled constraint (curvature and torsion per sample and
+   at the exact maximisers, clearance per sample, separation per pair and time
+   sample, equal arrival, G² joints) around an L-BFGS inner solve, against
+   bounds tightened by ``refine_*_slack``; each swarm stops at its own
+   tolerance (``refine_tolerance``).
+3. **Exact equalities**: lengths equalised by a monotone shift of the log
+   magnitudes, chains projected onto G² and equal lengths (:mod:`._project`);
+   then the exact certificate (:func:`phjax.planning._certify.certify`, a
+   separate compiled call).
 
 Stage 2 (chains): the vehicles of swarms that fail with single segments, and
 planar vehicles whose certified single segment is longer than
 ``1 + chain_threshold`` times their Dubins length (the lower bound), are re-solved
 with ``max_segments`` segments (intermediate poses initialised along the Dubins
 path or by splitting the single-segment solution); the better certified plan of
-the two stages is kept (for swarms certified in both: the shorter).
+the two stages is kept (for swarms certified in both: the shorter). Both stages
+share one compiled solver.
+
+Escalation: a swarm that fails certification is re-planned up a ladder (new
+seed and doubled refinement slacks; twice the restarts and 1.5 times the steps;
+one more segment) while the solving time so far is below
+``PlanConfig.time_limit``; ``PlanResult.level`` records the level kept.
 
 Method ``"thesis"``: the thesis' iterative baseline (:mod:`._thesis`), certified by
 the same certifier.
@@ -75,7 +92,7 @@ __all__ = [
 _COMPILED: dict = {}  # compile cache keyed by shapes/dtypes/static settings
 
 
-def _compiled(name: str, fn_factory, args):
+def _compiled(name, fn_factory, args, on_compile=None):
     leaves, treedef = jax.tree_util.tree_flatten(args)
     key = (
         name,
@@ -92,6 +109,8 @@ def _compiled(name: str, fn_factory, args):
     hit = _COMPILED.get(key)
     if hit is not None:
         return hit, 0.0
+    if on_compile is not None:
+        on_compile()
     t0 = time.perf_counter()
     exe = fn_factory().lower(*args).compile()
     dt = time.perf_counter() - t0
@@ -424,7 +443,12 @@ def plan_problems(
 
 
 def _plan_arrays(
-    prob: SwarmProblem, method: str, config: PlanConfig, k_max: int, devices=None
+    prob: SwarmProblem,
+    method: str,
+    config: PlanConfig,
+    k_max: int,
+    devices=None,
+    progress=None,
 ):
     if method not in ("gradient", "thesis"):
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
@@ -439,12 +463,21 @@ def _plan_arrays(
     a = prob.start.shape[1]
     clock = {"compile": 0.0, "solve": 0.0}
 
+    say = progress or (lambda msg: None)
+    labels = {"grad": "solver", "grad1": "solver", "certify": "certificate",
+              "thesis": "thesis baseline"}
+
     def run(key, factory, args):
-        exe, dt = _compiled(key, factory, args)
-        clock["compile"] += dt
         t0 = time.perf_counter()
+        exe, dt = _compiled(key, factory, args, lambda: say(
+            f"  compiling the {labels[key[0]]} for this problem size (cached "
+            "for the next run)"))
+        clock["compile"] += dt
+        t1 = time.perf_counter()
         out = jax.block_until_ready(exe(*args))
-        clock["solve"] += time.perf_counter() - t0
+        clock["solve"] += time.perf_counter() - t1
+        if time.perf_counter() - t0 > 1.0:
+            say(f"  {labels[key[0]]}: {time.perf_counter() - t0:.1f} s")
         return out
 
     def certified(curves, segm, problems):
@@ -477,6 +510,7 @@ def _plan_arrays(
     if k_max > 1 and chained.any():
         # stage 2: chains for the offending vehicles of failing swarms and for
         # planar vehicles far above their Dubins length
+        say(f"  chains (up to {k_max} segments) for {int(chained.sum())} vehicle(s)")
         bad = np.flatnonzero(chained.any(axis=-1))
         nseg = np.where(chained[bad], k_max, 1).astype(np.int32)
         sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[bad]), prob)
@@ -671,7 +705,7 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
     nb = prob.start.shape[0]
     levels = _escalation_levels(config, k_max)
     say(f"planning {nb} swarm(s), level 0 ({levels[0][0]})")
-    out = _plan_arrays(prob, method, config, k_max)
+    out = _plan_arrays(prob, method, config, k_max, progress=progress)
     say(_progress_line(out, t0))
     level = np.zeros(nb, np.int32)
     limit = config.time_limit
@@ -680,11 +714,13 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
     for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
         feas = np.asarray(out["certificate"].feasible)
         todo = np.flatnonzero(~feas)
-        if todo.size == 0 or time.perf_counter() - t0 >= limit:
+        # the budget bounds solving, not compiling (a cold cache compiles
+        # every new problem size once)
+        if todo.size == 0 or out["timing"]["solve"] >= limit:
             break
         say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
         sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[todo]), prob)
-        new = _plan_arrays(sub, method, cfg_i, k_i)
+        new = _plan_arrays(sub, method, cfg_i, k_i, progress=progress)
         say(_progress_line(new, t0))
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
         out, new = _padded_segments(out, k), _padded_segments(new, k)
