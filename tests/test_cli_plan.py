@@ -1,7 +1,7 @@
 """``phjax plan``: exit codes 0/1/2, result.json contract, figures, messages.
 
 The planner is compiled once for this file: the feasible and the infeasible
-scenario share every shape (one vehicle, one obstacle slot, 2D, one segment), so
+scenario share every shape (one vehicle, four obstacles, 2D, one segment), so
 the second in-process run reuses the first compilation.
 """
 
@@ -18,6 +18,16 @@ import pytest
 
 from phjax.planning._cli import main
 
+_FAR = "".join(  # four obstacles far away: the same shapes as INFEASIBLE
+    f"""
+[[obstacles]]
+kind = "box"
+min = [{1000.0 + 10 * i}, 1000.0]
+max = [{1001.0 + 10 * i}, 1001.0]
+"""
+    for i in range(4)
+)
+
 FEASIBLE = """
 name = "tiny"
 dimension = 2
@@ -31,10 +41,11 @@ start = { position = [0.0, 0.0], heading_deg = 0.0 }
 goal = { position = [30.0, 10.0], heading_deg = 30.0 }
 [options]
 max_segments = 1
-"""
+""" + _FAR
 
-# Turning radius 200 m, goal 5 m ahead facing back: no single PH segment (indeed
-# no path of that curvature bound) reaches it inside 5 m; certified infeasible.
+# Turning radius 200 m, goal 5 m ahead facing back, inside a closed room 1000 m
+# long and 12 m wide: no path with that curvature bound turns around in it, so
+# every plan violates the curvature bound or the clearance from the walls.
 INFEASIBLE = """
 name = "hopeless"
 dimension = 2
@@ -48,6 +59,22 @@ start = { position = [0.0, 0.0], heading_deg = 0.0 }
 goal = { position = [5.0, 0.0], heading_deg = 180.0 }
 [options]
 max_segments = 1
+[[obstacles]]
+kind = "box"
+min = [-600.0, 6.0]
+max = [600.0, 50.0]
+[[obstacles]]
+kind = "box"
+min = [-600.0, -50.0]
+max = [600.0, -6.0]
+[[obstacles]]
+kind = "box"
+min = [-600.0, -5.9]
+max = [-500.0, 5.9]
+[[obstacles]]
+kind = "box"
+min = [500.0, -5.9]
+max = [600.0, 5.9]
 """
 
 CONTRACT_TOP = {
@@ -130,7 +157,7 @@ def test_plan_exit_codes_result_and_figures(tmp_path, capsys):
     margins = data["margins"]
     assert margins["curvature"] > 0
     for key in ("torsion", "clearance", "separation", "equal_length"):
-        # vacuous here (2D, no obstacles, one vehicle): null or non-negative
+        # vacuous or slack here (2D, far obstacles, one vehicle): null or >= 0
         assert margins[key] is None or margins[key] >= -1e-6, key
     for name in ("paths.png", "separation.png", "curvature.png"):
         assert (out / name).stat().st_size > 1000
@@ -160,15 +187,18 @@ def test_plan_exit_codes_result_and_figures(tmp_path, capsys):
     # infeasible: exit 1, the result is still written, a margin is negative
     out2 = tmp_path / "bad"
     path = write(tmp_path, "hopeless.toml", INFEASIBLE)
-    rc = main([str(path), "--out", str(out2), "--no-figures", "--seed", "3"])
+    rc = main([str(path), "--out", str(out2), "--no-figures", "--seed", "3",
+               "--time-limit", "0"])
     printed = capsys.readouterr().out
     assert rc == 1, printed
-    assert "INFEASIBLE" in printed and "violated: curvature" in printed
+    assert "INFEASIBLE" in printed and "violated: " in printed
     data = json.loads((out2 / "result.json").read_text())
     check_contract(data)
     assert data["feasible"] is False
-    assert data["margins"]["curvature"] < 0
-    assert data["vehicles"][0]["max_curvature"] > 0.005
+    m = data["margins"]
+    assert min(m["curvature"], m["clearance"]) < 0
+    veh = data["vehicles"][0]
+    assert veh["max_curvature"] > 0.005 or veh["min_clearance"] < 1.0
     assert not (out2 / "paths.png").exists()
 
 

@@ -18,6 +18,7 @@ from phjax.planning import (
     Vehicle,
     certify,
     plan_swarm,
+    plan_swarms,
     save_result,
 )
 from phjax.planning._scenario import ScenarioOptions
@@ -420,7 +421,8 @@ def test_escalation_retries_and_reports_its_level(planned, monkeypatch, tmp_path
 
     s, r0 = planned
     assert r0.feasible and r0.level == 0
-    weak = PlanConfig.preset("smoke", num_steps=1, time_limit=60.0)
+    # level 0 cripples the solver: three huge Adam steps, no refinement
+    weak = PlanConfig.preset("smoke", num_steps=3, learning_rate=50.0, time_limit=60.0)
     ladder = (("crippled", weak, 1), ("the defaults", CFG, 1))
     monkeypatch.setattr(swarm_mod, "_escalation_levels", lambda cfg, k: ladder)
     lines = []
@@ -452,8 +454,15 @@ def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():
         for i in range(50)
     )
     opts = ScenarioOptions(equal_length=False, max_segments=1)
-    alone = plan_swarm(Scenario("alone", 2, (lone,), (), opts), config=CFG)
-    crowd = plan_swarm(Scenario("crowd", 2, (lone, *others), (), opts), config=CFG)
+    # one batched call (one compile): the lone swarm is padded to the crowd's
+    # capacity with masked agents
+    alone, crowd = plan_swarms(
+        [
+            Scenario("alone", 2, (lone,), (), opts),
+            Scenario("crowd", 2, (lone, *others), (), opts),
+        ],
+        config=PlanConfig.preset("fast"),
+    )
     assert alone.feasible
     c = crowd.certificate
     assert c.curvature_margin[0] >= 0 and c.clearance_margin[0] >= 0

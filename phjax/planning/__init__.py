@@ -1,10 +1,15 @@
 """Swarm path planning: scenarios, the batched gradient planner, certification."""
 
+from ._auglag import ALConfig as ALConfig
+from ._auglag import ALResult as ALResult
+from ._auglag import minimize_constrained as minimize_constrained
 from ._cameras import CameraConfig as CameraConfig
 from ._cameras import parse_cameras as parse_cameras
 from ._certify import Certificate as Certificate
 from ._certify import certify as certify
 from ._chain import ChainParams as ChainParams
+from ._compile import bucket_capacity as bucket_capacity
+from ._compile import enable_compilation_cache as enable_compilation_cache
 from ._dubins import DUBINS_WORDS as DUBINS_WORDS
 from ._dubins import DubinsPath as DubinsPath
 from ._dubins import dubins_shortest_path as dubins_shortest_path
