@@ -590,17 +590,13 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch, t_extra=None):
     _, length = chain_lengths(curves, segm)
     pts, kappa, tau = pts[..., :m, :], kappa[..., :m], tau[..., :m]
     on = segm[..., None]
-    kscale = 1.0 - cfg.refine_curvature_slack
-    gk = jnp.where(on, kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0,
-                   -1.0)
     if t_extra is not None:
         _, k_e, tau_e, _ = sampled_geometry(curves, t_extra)
-        kappa, tau = (jnp.concatenate([kappa, k_e], -1),
-                      jnp.concatenate([tau, tau_e], -1))
-        gk = jnp.where(
-            on, kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0, -1.0
-        )
-    parts = [gk.reshape(-1)]
+        kappa = jnp.concatenate([kappa, k_e], -1)
+        tau = jnp.concatenate([tau, tau_e], -1)
+    kscale = 1.0 - cfg.refine_curvature_slack
+    gk = kappa / (problem.max_curvature * kscale)[:, None, None] - 1.0
+    parts = [jnp.where(on, gk, -1.0).reshape(-1)]
     if problem.start.shape[-1] == 3:
         gt = jnp.abs(tau) / (problem.max_torsion * kscale)[:, None, None] - 1.0
         parts.append(jnp.where(on, gt, -1.0).reshape(-1))

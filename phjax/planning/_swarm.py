@@ -539,39 +539,94 @@ def _plan_arrays(
         curves2 = jax.tree_util.tree_map(cut, curves2)
         segm2 = cut(segm2)
         cert2 = jax.tree_util.tree_map(cut, cert2)
-        feas2 = np.asarray(cert2.feasible)
         # merge: pad stage-1 arrays to K = k_max, take stage 2 where it is better
-        base = _padded_segments(_unpadded(curves, segm, cert, nb, 0, {}), k_max)
-        cp = base["curves"].control_points
-        pre = base["curves"].preimage
-        sm = base["segment_mask"]
-        cert_np = base["certificate"]
-        for r, b in enumerate(bad):
-            if feas[b]:  # both certified: keep the shorter
-                better = feas2[r] and (
-                    np.sum(cert2.length[r]) < np.sum(cert_np.length[b]) * (1 - 1e-9)
-                )
-            else:
-                better = feas2[r] or (
-                    np.min(np.asarray(cert2.margins[r][:4]))
-                    > np.min(np.asarray(cert_np.margins[b][:4]))
-                )
-            if better:
-                cp[b] = np.asarray(curves2.control_points[r])
-                pre[b] = np.asarray(curves2.preimage[r])
-                sm[b] = np.asarray(segm2[r])
-                for f in dataclasses.fields(Certificate):
-                    getattr(cert_np, f.name)[b] = np.asarray(getattr(cert2, f.name)[r])
+        base = _padded_segments(_unpadded(curves, segm, cert, nb, iters, clock), k_max)
+        new = dict(curves=curves2, segment_mask=segm2, certificate=cert2)
+        return _merged(base, new, bad, prob, cfg_r, devices, prefer_shorter=True)
+    return _unpadded(curves, segm, cert, nb, iters, clock)
+
+
+def _vehicle_ok(cert, b, n):
+    """``(n,)`` bool: vehicle ``i`` of swarm ``b`` meets its own constraints
+    (curvature, torsion, clearance, G² joints)."""
+    return (
+        (cert.curvature_margin[b, :n] >= 0)
+        & (cert.torsion_margin[b, :n] >= 0)
+        & (cert.clearance_margin[b, :n] >= 0)
+        & (cert.continuity_margin[b, :n] >= 0)
+    )
+
+
+def _host_independent(prob, b, cps) -> np.ndarray:
+    """``(A,)`` bool, host side: vehicles of swarm ``b`` that cannot interact
+    with any other in any of the candidate plans ``cps`` (each ``(A, K, 6,
+    dim)``, the union of their control polygons' boxes), and are not coupled by
+    equal arrival."""
+    agent = np.asarray(prob.agent_mask[b])
+    pts = np.concatenate([c.reshape(c.shape[0], -1, c.shape[-1]) for c in cps], 1)
+    lo, hi = pts.min(1), pts.max(1)
+    rs = np.asarray(prob.safety_radius[b])
+    gap = np.maximum(lo[:, None] - hi[None, :], lo[None, :] - hi[:, None]).max(-1)
+    apart = (gap > rs[:, None] + rs[None, :]) | ~(agent[:, None] & agent[None, :])
+    np.fill_diagonal(apart, True)
+    coupled = bool(np.asarray(prob.equal_length[b])) and agent.sum() > 1
+    return apart.all(-1) & agent & (not coupled)
+
+
+def _merged(base, new, rows, prob, cfg_r, devices, *, prefer_shorter: bool):
+    """Merge re-planned swarms ``new`` (for the swarm indices ``rows``) into
+    ``base`` (both padded to one segment capacity, NumPy).
+
+    Vehicles that cannot interact with any other (:func:`_host_independent`)
+    are chosen one by one: the plan that meets their own constraints (both: the
+    shorter, where ``prefer_shorter``); the others swarm by swarm, as before
+    (the certified plan, both certified: the shorter where ``prefer_shorter``;
+    none: the larger smallest margin). Swarms whose vehicles came from both
+    plans are certified again."""
+    cp, pre = base["curves"].control_points, base["curves"].preimage
+    sm, cert = base["segment_mask"], base["certificate"]
+    c2, cert2 = new["curves"], new["certificate"]
+    names = [f.name for f in dataclasses.fields(Certificate)]
+    mixed = []
+    for r, b in enumerate(rows):
+        n = int(np.asarray(prob.agent_mask[b]).sum())
+        f1, f2 = bool(cert.feasible[b]), bool(cert2.feasible[r])
+        if f1 and f2:
+            swarm_new = prefer_shorter and (
+                np.sum(cert2.length[r]) < np.sum(cert.length[b]) * (1 - 1e-9)
+            )
+        else:
+            swarm_new = f2 or (not f1 and _min_margin(cert2, r) > _min_margin(cert, b))
+        take = np.full(cp.shape[1], swarm_new)
+        alone = _host_independent(prob, b, (cp[b], np.asarray(c2.control_points[r])))
+        ok1, ok2 = _vehicle_ok(cert, b, n), _vehicle_ok(cert2, r, n)
+        shorter = cert2.length[r, :n] < cert.length[b, :n] * (1 - 1e-9)
+        own = (ok2 & (~ok1 | (shorter & prefer_shorter))) | (~ok1 & ~ok2 & swarm_new)
+        take[:n] = np.where(alone[:n], own, take[:n])
+        if not take.any():
+            continue
+        cp[b][take] = np.asarray(c2.control_points[r])[take]
+        pre[b][take] = np.asarray(c2.preimage[r])[take]
+        sm[b][take] = np.asarray(new["segment_mask"][r])[take]
+        if take.all() or not take[:n].any():
+            for f in names:
+                getattr(cert, f)[b] = np.asarray(getattr(cert2, f)[r])
+        else:
+            mixed.append(b)
+    if mixed:  # the whole batch, as stage 1 certified it (the same compile)
         from .. import PHQuintic
 
-        return dict(
-            curves=PHQuintic(cp, pre),
-            segment_mask=sm,
-            certificate=cert_np,
-            iterations=iters,
-            timing=dict(clock),
-        )
-    return _unpadded(curves, segm, cert, nb, iters, clock)
+        nb = cp.shape[0]
+        n_pad = (-nb) % _num_devices(devices)
+        curves = PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
+        args = _shard(_pad_batch((curves, jnp.asarray(sm), prob), n_pad), devices)
+        args = (*args, cfg_r)
+        exe, _ = _compiled(("certify",), lambda: batched_certify, args)
+        again = jax.tree_util.tree_map(np.asarray, exe(*args))
+        for b in mixed:
+            for f in names:
+                getattr(cert, f)[b] = getattr(again, f)[b]
+    return dict(base, curves=base["curves"], segment_mask=sm, certificate=cert)
 
 
 def _dummy_init(prob: SwarmProblem, n: int, k_max: int):
@@ -724,17 +779,15 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         say(_progress_line(new, t0))
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
         out, new = _padded_segments(out, k), _padded_segments(new, k)
-        cert_new = new["certificate"]
-        for r, b in enumerate(todo):
-            if cert_new.feasible[r] or _min_margin(cert_new, r) > _min_margin(
-                out["certificate"], b
-            ):
-                out["curves"].control_points[b] = new["curves"].control_points[r]
-                out["curves"].preimage[b] = new["curves"].preimage[r]
-                out["segment_mask"][b] = new["segment_mask"][r]
-                for f in dataclasses.fields(Certificate):
-                    getattr(out["certificate"], f.name)[b] = getattr(cert_new, f.name)[r]
-                level[b] = i
+        before = np.asarray(out["certificate"].feasible).copy()
+        cfg_r = _replicate(
+            dataclasses.replace(cfg_i, max_segments=None, time_limit=None).data(
+                prob.start.dtype
+            )
+        )
+        out = _merged(out, new, todo, prob, cfg_r, None, prefer_shorter=False)
+        changed = np.asarray(out["certificate"].feasible) != before
+        level[todo[changed[todo]]] = i
         out["iterations"] += new["iterations"]
         for key in out["timing"]:
             out["timing"][key] += new["timing"][key]
