@@ -1,0 +1,750 @@
+"""Jitted replanning kernels: the three methods and the shared certificate.
+
+Every kernel takes one :class:`~phjax.avoidance._problem.ReplanCase` and returns a
+chain of ``K = 2`` PH quintic segments (the curvature method uses one, the second
+masked) with its certificate; ``jax.vmap`` lifts them over cases (the batch
+benchmark) and ``jax.jit`` compiles each once per capacity and dtype.
+
+* ``curvature`` (thesis figs 6.1–6.6, 6.31–6.32): the single remaining segment,
+  its end-derivative gains searched on a grid for clearance (the "curvature
+  manipulation"); the curvature bound is not imposed (as in the thesis).
+* ``thesis`` (§6.4): the intermediate position of eqs 6.22–6.23, its heading
+  from the half-plane rule of §6.4.2.2 on a grid, two minimum-energy PH
+  quintics (C¹ at neither join: each has unit chord gains, as in chapter 2),
+  both 'C'-shaped (planar), then the gains of the first increased step by step
+  ("iterative curvature increase", §6.4.3) until both are clear.
+* ``gradient``: the intermediate pose (position, heading, climb, derivative
+  magnitudes, spatial free angles) from several initialisations in one batch,
+  solved by :func:`phjax.planning._auglag.minimize_constrained` (energy and
+  length subject to sampled clearance, curvature, torsion, climb, separation,
+  G² at the start and at the join), a Gauss–Newton projection of the G²
+  equalities, then the exact certificate; the best certified candidate wins.
+
+Nearby obstacles (box gap below ``4 Rs``) form a cluster: the baselines treat
+a cluster as one box; the gradient method also tries the corridors between
+obstacles (one initialisation per pair) and reports which route won.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from .._numerics import safe_div, safe_norm, safe_normalize
+from ..planning._chain import (
+    ChainParams,
+    angles_of_direction,
+    build_chain,
+    min_energy_branch,
+    planar_preimage,
+)
+from ..planning._costs import (
+    end_curvature_vectors,
+    joint_curvature_jumps,
+    positions_at_times,
+    sampled_geometry,
+)
+from ..planning._obstacles import box_signed_distance
+
+__all__ = ["GradientConfig", "ROUTE_NAMES", "replan_kernel"]
+
+K = 3  # segment capacity of a replanned chain (gradient: a lead-in + 2)
+#: labels of the gradient initialisations (and the baselines' routes)
+ROUTE_NAMES = (
+    "thesis-pose",
+    "left",
+    "right",
+    "left-wide",
+    "right-wide",
+    "direct",
+    "over",
+    "under",
+    "corridor",
+    "single-segment",
+    "thesis",
+)
+_CORRIDOR = ROUTE_NAMES.index("corridor")
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=[
+        "length_weight",
+        "clearance_slack",
+        "curvature_slack",
+        "penalty_start",
+        "penalty_end",
+        "al",
+    ],
+    meta_fields=["num_samples", "certify_samples", "solver", "num_steps", "top"],
+)
+@dataclasses.dataclass(frozen=True)
+class GradientConfig:
+    """Settings of the gradient replan (floats are data; ints static).
+
+    Attributes:
+        length_weight: weight of ``L / chord`` against ``E chord`` (energy).
+        clearance_slack: demanded clearance ``Rs (1 + slack)`` in the solve.
+        curvature_slack: demanded ``|κ| <= κmax (1 - slack)`` on samples.
+        penalty_start, penalty_end: the penalty continuation of the
+            ``"lm"`` solver (geometric over ``num_steps``).
+        al: :class:`phjax.planning._auglag.ALConfig` for ``solver="auglag"``
+            (None: replanning defaults).
+        num_samples: Gauss–Legendre samples per segment in the solve (static).
+        certify_samples: samples per segment of the certificate (static, >= 2000).
+        solver: ``"lm"`` (default: penalty-continuation Levenberg–Marquardt,
+            fixed ``num_steps``, a small graph) or ``"auglag"``
+            (:func:`phjax.planning._auglag.minimize_constrained`, L-BFGS inner
+            solves: far slower to compile and run here, see the README).
+        num_steps: LM iterations (static).
+        top: candidates certified exactly, best solve objectives first (static).
+    """
+
+    length_weight: float | jax.Array = 1.0
+    clearance_slack: float | jax.Array = 0.03
+    curvature_slack: float | jax.Array = 0.02
+    penalty_start: float | jax.Array = 10.0
+    penalty_end: float | jax.Array = 1e6
+    al: object = None
+    num_samples: int = 24
+    certify_samples: int = 2000
+    solver: str = "lm"
+    num_steps: int = 40
+    top: int = 3
+
+
+def _al_default():
+    from ..planning._auglag import ALConfig
+
+    return ALConfig(
+        outer_steps=8,
+        inner_steps=30,
+        memory_size=6,
+        linesearch_steps=8,
+        tolerance=1e-5,
+        inner_tolerance=1e-8,
+        penalty_init=10.0,
+    )
+
+
+# ---------------------------------------------------------------- geometry
+
+
+def _segment(p0, d0, p1, d1, *, spatial_angles=None):
+    """Minimum-energy planar interpolant / spatial one with given free angles."""
+    from .. import PHQuintic, spatial_hermite
+
+    if p0.shape[-1] == 2:
+        b = min_energy_branch(*(jax.lax.stop_gradient(x) for x in (p0, d0, p1, d1)))
+        s2 = jnp.where(b < 2, 1.0, -1.0).astype(p0.dtype)
+        s1 = jnp.where(b % 2 == 0, 1.0, -1.0).astype(p0.dtype)
+        return PHQuintic.from_preimage(p0, planar_preimage(p0, d0, p1, d1, s1, s2))
+    if spatial_angles is None:
+        z = jnp.zeros(p0.shape[:-1], p0.dtype)
+        spatial_angles = (z, z)
+    return spatial_hermite(p0, d0, p1, d1, angles=spatial_angles)
+
+
+def _stack(*segs):
+    """Stack segments into a chain of capacity ``K`` (padding repeats the last)."""
+    segs = segs + (segs[-1],) * (K - len(segs))
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x, axis=-3), *segs)
+
+
+def _merged_box(case):
+    """The primary obstacle's cluster as one box (obstacles closer than 4 Rs)."""
+    lo, hi, m = case.obstacle_lo, case.obstacle_hi, case.obstacle_mask
+    p = case.primary
+    gap = safe_norm(
+        jnp.maximum(jnp.maximum(lo - hi[p], lo[p] - hi), 0.0)
+    )  # box-box distance
+    near = m & (gap < 4.0 * case.safety_radius)
+    near = near.at[p].set(m[p])
+    big = jnp.asarray(1e9, lo.dtype)
+    mlo = jnp.min(jnp.where(near[:, None], lo, big), 0)
+    mhi = jnp.max(jnp.where(near[:, None], hi, -big), 0)
+    return mlo, mhi
+
+
+def _box_distance(pts, lo, hi, mask):
+    d = box_signed_distance(pts[..., None, :], lo, hi)
+    return jnp.min(jnp.where(mask, d, jnp.inf), -1)
+
+
+def _clearance(pts, case, merged=False):
+    d = _box_distance(pts, case.obstacle_lo, case.obstacle_hi, case.obstacle_mask)
+    if merged:
+        mlo, mhi = _merged_box(case)
+        d = jnp.minimum(d, box_signed_distance(pts, mlo, mhi))
+    return d
+
+
+def _gl(n, dtype):
+    x, w = np.polynomial.legendre.leggauss(n)
+    return jnp.asarray(0.5 * (x + 1), dtype), jnp.asarray(0.5 * w, dtype)
+
+
+# ---------------------------------------------------------------- certificate
+
+
+def _swarm_problem(case):
+    from ..planning._problem import OBSTACLE_BOX, SwarmProblem
+
+    one = lambda x: jnp.asarray(x)[None]  # noqa: E731
+    o = case.obstacle_lo.shape[0]
+    return SwarmProblem(
+        start=one(case.start),
+        goal=one(case.goal),
+        start_direction=one(case.start_direction),
+        goal_direction=one(case.goal_direction),
+        max_curvature=one(case.max_curvature),
+        max_torsion=one(case.max_torsion),
+        safety_radius=one(case.safety_radius),
+        speed=one(case.speed),
+        agent_mask=jnp.ones((1,), bool),
+        obstacle_kind=jnp.full((o,), OBSTACLE_BOX, jnp.int32),
+        obstacle_center=0.5 * (case.obstacle_lo + case.obstacle_hi),
+        obstacle_radius=jnp.zeros((o,), case.start.dtype),
+        obstacle_lo=case.obstacle_lo,
+        obstacle_hi=case.obstacle_hi,
+        obstacle_mask=case.obstacle_mask,
+        equal_length=jnp.asarray(False),
+    )
+
+
+#: names of :func:`certify_chain`'s margins, in order
+MARGIN_NAMES = (
+    "curvature",
+    "torsion",
+    "clearance",
+    "climb",
+    "separation",
+    "continuity",
+    "start_curvature",
+)
+
+
+def certify_chain(curves, seg_mask, case, num_samples=2000):
+    """Certify one replanned chain: the planner's exact certificate
+    (:func:`phjax.planning.certify`: exact curvature/torsion maxima, Lipschitz
+    clearance bound, G² joins) plus the start-curvature match, the climb angle
+    (dense samples) and separation from the other vehicles (their positions at
+    ``case.times``; Lipschitz bound in time).
+
+    Returns:
+        ``(margins (7,) in the order of MARGIN_NAMES, energy, length)``.
+    """
+    from .. import evaluate
+    from ..planning._certify import certify
+    from ..planning._costs import bending_energy_fixed
+
+    dtype = case.start.dtype
+    cert = certify(
+        jax.tree_util.tree_map(lambda x: x[None], curves),
+        seg_mask[None],
+        _swarm_problem(case),
+        num_samples=num_samples,
+    )
+    k0, _ = end_curvature_vectors(curves)
+    start_jump = safe_norm(k0[0] - case.start_curvature)
+    tol = 1e-6 * case.max_curvature
+    t = jnp.linspace(0.0, 1.0, num_samples, dtype=dtype)
+    if case.dim == 3:
+        u = safe_normalize(evaluate(curves, t, derivative=1))
+        climb = jnp.max(jnp.where(seg_mask[:, None], jnp.abs(u[..., 2]), 0.0))
+        climb_margin = case.sin_climb - climb
+    else:
+        climb_margin = jnp.asarray(jnp.inf, dtype)
+    if case.others.shape[0]:
+        tt = case.times
+        pos = positions_at_times(
+            jax.tree_util.tree_map(lambda x: x[None], curves),
+            seg_mask[None],
+            case.speed[None],
+            tt,
+        )[0]
+        dist = safe_norm(pos[None] - case.others)  # (N, T)
+        need = case.safety_radius + case.others_radius
+        h = jnp.max(jnp.diff(tt), initial=0.0)
+        vmax = case.speed + jnp.max(safe_div(safe_norm(jnp.diff(case.others, axis=1)),
+                                             h), initial=0.0)
+        bound = 0.5 * (dist[:, 1:] + dist[:, :-1]) - 0.5 * vmax * h
+        sep = jnp.min(jnp.where(case.others_mask[:, None], bound - need[:, None],
+                                jnp.inf), initial=jnp.inf)
+    else:
+        sep = jnp.asarray(jnp.inf, dtype)
+    margins = jnp.stack(
+        [
+            cert.curvature_margin[0],
+            cert.torsion_margin[0],
+            cert.clearance_margin[0],
+            climb_margin,
+            sep,
+            cert.continuity_margin[0],
+            tol - start_jump,
+        ]
+    ).astype(dtype)
+    energy = jnp.sum(jnp.where(seg_mask, bending_energy_fixed(curves, 64), 0.0))
+    return margins, energy, cert.length[0]
+
+
+def _feasible(margins):
+    ok = jnp.all(margins >= 0) & ~jnp.any(jnp.isnan(margins))
+    ok_g1 = jnp.all(margins[:5] >= 0) & ~jnp.any(jnp.isnan(margins[:5]))
+    return ok, ok_g1
+
+
+# ---------------------------------------------------------------- curvature
+
+
+def _curvature_kernel(case, num_gains=24):
+    from .. import arc_length, evaluate
+    from ..planning._costs import bending_energy_fixed
+
+    dtype = case.start.dtype
+    chord = safe_norm(case.goal - case.start)
+    g = jnp.exp(jnp.linspace(jnp.log(0.25), jnp.log(6.0), num_gains, dtype=dtype))
+    g0, g1 = (x.ravel() for x in jnp.meshgrid(g, g, indexing="ij"))
+    d0 = (g0 * chord)[:, None] * case.start_direction
+    d1 = (g1 * chord)[:, None] * case.goal_direction
+    n = g0.shape[0]
+    p0 = jnp.broadcast_to(case.start, (n, case.dim))
+    p1 = jnp.broadcast_to(case.goal, (n, case.dim))
+    curves = _segment(p0, d0, p1, d1)
+    t = jnp.linspace(0.0, 1.0, 100, dtype=dtype)
+    clr = jnp.min(_clearance(evaluate(curves, t), case, merged=True), -1)
+    clear = clr >= case.safety_radius
+    e = bending_energy_fixed(curves, 32)
+    e = jnp.where(jnp.isfinite(e), e, jnp.inf)
+    viol = jax.nn.relu(case.safety_radius - clr)
+    best = jnp.where(
+        jnp.any(clear), jnp.argmin(jnp.where(clear, e, jnp.inf)), jnp.argmin(viol)
+    )
+    one = jax.tree_util.tree_map(lambda x: x[best], curves)
+    del arc_length
+    chain = _stack(one)
+    return chain, jnp.arange(K) < 1, jnp.asarray(n, jnp.int32), 9
+
+
+# ---------------------------------------------------------------- thesis
+
+
+def _thesis_pose(case):
+    """Eqs 6.22–6.23 (cluster as one box, its enclosing circle/sphere)."""
+    mlo, mhi = _merged_box(case)
+    c = 0.5 * (mlo + mhi)
+    r_d = 0.5 * safe_norm(mhi - mlo)
+    big_r = r_d + case.safety_radius  # eq 6.11
+    d = safe_norm(c - case.start)  # eq 6.18
+    iwp = c + safe_div(big_r, d) * (c - case.start)
+    h0 = jnp.arctan2(case.start_direction[1], case.start_direction[0])
+    lo = jnp.where(jnp.cos(h0) >= 0, 0.5 * jnp.pi, -0.5 * jnp.pi)  # §6.4.2.2
+    return iwp, lo
+
+
+def _heading_dir(theta, dim):
+    u = jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
+    if dim == 3:
+        u = jnp.concatenate([u, jnp.zeros_like(u[..., :1])], -1)
+    return u
+
+
+def _thesis_kernel(case, num_headings=16, num_scales=12):
+    from .. import classify_shape, evaluate
+
+    dtype = case.start.dtype
+    dim = case.dim
+    iwp, lo = _thesis_pose(case)
+    theta = lo + (jnp.arange(num_headings, dtype=dtype) + 0.5) * jnp.pi / num_headings
+    u = _heading_dir(theta, dim)  # (H, dim)
+    s = jnp.exp(jnp.linspace(0.0, jnp.log(4.0), num_scales, dtype=dtype))
+    c1 = safe_norm(iwp - case.start)
+    c2 = safe_norm(case.goal - iwp)
+    hh, ss = theta.shape[0], s.shape[0]
+    shp = (hh, ss, dim)
+    sc = s[None, :, None]
+    p0 = jnp.broadcast_to(case.start, shp)
+    d0 = jnp.broadcast_to(sc * c1 * case.start_direction, shp)
+    p1 = jnp.broadcast_to(iwp, shp)
+    d1 = jnp.broadcast_to(sc * c1 * u[:, None, :], shp)
+    first = _segment(p0, d0, p1, d1)  # (H, S)
+    second = _segment(
+        jnp.broadcast_to(iwp, (hh, dim)),
+        c2 * u,
+        jnp.broadcast_to(case.goal, (hh, dim)),
+        jnp.broadcast_to(c2 * case.goal_direction, (hh, dim)),
+    )  # (H,)
+    t = jnp.linspace(0.0, 1.0, 100, dtype=dtype)
+    clr1 = jnp.min(_clearance(evaluate(first, t), case, merged=True), -1)
+    clr2 = jnp.min(_clearance(evaluate(second, t), case, merged=True), -1)
+    _, k1, _, e1 = sampled_geometry(first, t)
+    _, k2, _, e2 = sampled_geometry(second, t)
+    ok1 = (clr1 >= case.safety_radius) & (jnp.max(k1, -1) <= case.max_curvature)
+    ok2 = (clr2 >= case.safety_radius) & (jnp.max(k2, -1) <= case.max_curvature)
+    if dim == 2:
+        ok1 &= classify_shape(first).kind == 0
+        ok2 &= classify_shape(second).kind == 0
+    ok = ok1 & ok2[:, None]
+    from ..planning._costs import bending_energy_fixed
+
+    energy = bending_energy_fixed(first, 32) + bending_energy_fixed(second, 32)[:, None]
+    energy = jnp.where(jnp.isfinite(energy), energy, jnp.inf)
+    # per heading: the first scale (curvature increase) that clears
+    idx = jnp.arange(ss)
+    first_ok = jnp.min(jnp.where(ok, idx, ss), -1)  # (H,)
+    found = first_ok < ss
+    e_at = jnp.take_along_axis(energy, jnp.minimum(first_ok, ss - 1)[:, None], -1)[:, 0]
+    viol = jax.nn.relu(case.safety_radius - jnp.minimum(clr1, clr2[:, None]))
+    viol = viol + jax.nn.relu(jnp.max(k1, -1) / case.max_curvature - 1.0)
+    h_best = jnp.where(
+        jnp.any(found), jnp.argmin(jnp.where(found, e_at, jnp.inf)),
+        jnp.argmin(jnp.min(viol, -1)),
+    )
+    s_best = jnp.where(
+        jnp.any(found), first_ok[h_best], jnp.argmin(viol[h_best])
+    )
+    a = jax.tree_util.tree_map(lambda x: x[h_best, s_best], first)
+    b = jax.tree_util.tree_map(lambda x: x[h_best], second)
+    iters = (s_best + 1).astype(jnp.int32)
+    return _stack(a, b), jnp.arange(K) < 2, iters, ROUTE_NAMES.index("thesis")
+
+
+# ---------------------------------------------------------------- gradient
+
+
+def _chain_from_x(x, case, branch=None):
+    chord = safe_norm(case.goal - case.start)
+    params = ChainParams(
+        log_gains=x["lg"],
+        node_position=case.start + chord * x["pos"],
+        node_angles=x["ang"],
+        node_log_magnitude=x["logm"],
+        free_angles=x["free"] if "free" in x else jnp.zeros((K, 2), chord.dtype),
+    )
+    return build_chain(
+        params,
+        case.start,
+        case.start_direction,
+        case.goal,
+        case.goal_direction,
+        jnp.asarray(K),
+        branch,
+    )
+
+
+def _initial_points(case):
+    """``(B, dim)`` node positions, ``(B, dim)`` node directions, ``(B,)`` route
+    codes, ``(B,)`` validity (corridors need two real obstacles)."""
+    dim = case.dim
+    dtype = case.start.dtype
+    lo, hi, m = case.obstacle_lo, case.obstacle_hi, case.obstacle_mask
+    p = case.primary
+    mlo, mhi = _merged_box(case)
+    c = 0.5 * (mlo + mhi)
+    r = 0.5 * safe_norm(mhi - mlo)
+    chord_v = case.goal - case.start
+    chord_u = safe_normalize(chord_v)
+    n2 = safe_normalize(jnp.stack([-chord_v[1], chord_v[0]]))
+    nrm = jnp.concatenate([n2, jnp.zeros((dim - 2,), dtype)])
+    # the obstacle centre projected on the chord, offset sideways
+    s = jnp.clip(jnp.dot(c - case.start, chord_u), 0.15, 0.85 * safe_norm(chord_v))
+    base = case.start + s * chord_u
+    off = jnp.dot(c - base, nrm)
+    rs = case.safety_radius
+    iwp, lo_h = _thesis_pose(case)
+    h_mid = lo_h + 0.5 * jnp.pi
+    pts = [iwp]
+    dirs = [safe_normalize(case.goal - iwp)]
+    codes = [0]
+    for sign, wide, code in ((1, 1.0, 1), (-1, 1.0, 2), (1, 1.6, 3), (-1, 1.6, 4)):
+        q = base + (off + sign * wide * (r + 1.5 * rs)) * nrm
+        pts.append(q)
+        dirs.append(chord_u)
+        codes.append(code)
+    pts.append(case.start + 0.5 * chord_v)
+    dirs.append(chord_u)
+    codes.append(5)
+    if dim == 3:
+        ez = jnp.array([0.0, 0.0, 1.0], dtype)
+        half = 0.5 * (mhi[2] - mlo[2])
+        for sign, code in ((1, 6), (-1, 7)):
+            q = base.at[2].set(c[2] + sign * (half + 1.5 * rs))
+            pts.append(q)
+            dirs.append(safe_normalize(chord_u + 0.0 * ez))
+            codes.append(code)
+    del h_mid
+    valid = [jnp.asarray(True)] * len(pts)
+    o = lo.shape[0]
+    centers = 0.5 * (lo + hi)
+    for i in range(o):
+        for j in range(i + 1, o):
+            pts.append(0.5 * (centers[i] + centers[j]))
+            dirs.append(chord_u)
+            codes.append(_CORRIDOR)
+            valid.append(m[i] & m[j])
+    del p
+    pts = jnp.stack(pts)
+    valid = jnp.stack(valid)
+    pts = jnp.where(valid[:, None], pts, case.start + 0.5 * chord_v)
+    return (
+        pts,
+        jnp.stack(dirs),
+        jnp.asarray(codes, jnp.int32),
+        valid,
+    )
+
+
+def _x0(case, point, direction):
+    """Initial variables: a lead-in node straight ahead (it absorbs the G² start
+    condition), then the avoidance node ``point`` with tangent ``direction``."""
+    dtype = case.start.dtype
+    chord = safe_norm(case.goal - case.start)
+    unit = chord / K  # the chain's magnitude unit L0
+    lead = case.start + 0.2 * safe_norm(point - case.start) * case.start_direction
+    m0 = safe_norm(lead - case.start) / unit
+    m1 = safe_norm(point - lead) / unit
+    m2 = safe_norm(case.goal - point) / unit
+    clip = lambda v: jnp.log(jnp.clip(v, 0.05, 20.0))  # noqa: E731
+    x = {
+        "pos": (jnp.stack([lead, point]) - case.start) / chord,
+        "ang": jnp.stack(
+            [angles_of_direction(case.start_direction), angles_of_direction(direction)]
+        ),
+        "logm": clip(jnp.stack([0.5 * (m0 + m1), 0.5 * (m1 + m2)])),
+        "lg": clip(jnp.stack([m0, m2])),
+    }
+    if case.dim == 3:
+        x["free"] = jnp.zeros((K, 2), dtype)
+    return x
+
+
+def _constraint_fns(case, cfg, branch):
+    """Objective, inequalities (``<= 0``) and equalities of the gradient solve.
+
+    Energy by Gauss–Legendre; constraints on ``2 num_samples`` uniform samples
+    per segment. The clearance demand adds the sag between samples,
+    ``(σ h / 2)^2 / (2 Rs)`` (a chord of length ``σ h`` passing a corner), so
+    that the dense certificate passes.
+    """
+    from .. import arc_length, evaluate
+
+    dtype = case.start.dtype
+    tg, wg = _gl(cfg.num_samples, dtype)
+    mc = 2 * cfg.num_samples
+    tc = jnp.linspace(0.0, 1.0, mc, dtype=dtype)
+    hc = 1.0 / (mc - 1)
+    chord = safe_norm(case.goal - case.start)
+    rs = case.safety_radius
+    scale = jnp.maximum(rs, 0.02 * chord)
+    kmax = case.max_curvature * (1.0 - cfg.curvature_slack)
+    allseg = jnp.ones((1, K), bool)
+
+    def chain(x):
+        return _chain_from_x(x, case, branch)[0]
+
+    def objective(x):
+        curves = chain(x)
+        _, _, _, dens = sampled_geometry(curves, tg)
+        energy = jnp.sum(dens * wg)
+        length = jnp.sum(arc_length(curves))
+        return energy * chord + cfg.length_weight * length / chord
+
+    def inequality(x):
+        curves = chain(x)
+        pts, kap, tau, _ = sampled_geometry(curves, tc)
+        d1 = evaluate(curves, tc, derivative=1)
+        sig = safe_norm(d1)
+        sag = (0.5 * sig * hc) ** 2 / (2.0 * rs)
+        clr = _clearance(pts, case)
+        out = [
+            ((1.0 + cfg.clearance_slack) * rs + sag - clr).ravel() / scale,
+            (kap / kmax - 1.0).ravel(),
+        ]
+        if case.dim == 3:
+            tmax = case.max_torsion * (1.0 - cfg.curvature_slack)
+            out.append((jnp.abs(tau) / tmax - 1.0).ravel())
+            u = safe_div(d1, sig[..., None])
+            out.append((jnp.abs(u[..., 2]) - 0.98 * case.sin_climb).ravel())
+        if case.others.shape[0]:
+            pos = positions_at_times(
+                jax.tree_util.tree_map(lambda a: a[None], curves),
+                allseg,
+                case.speed[None],
+                case.times,
+            )[0]
+            need = 1.05 * (rs + case.others_radius)
+            dist = safe_norm(pos[None] - case.others)
+            g = jnp.where(case.others_mask[:, None], need[:, None] - dist, -1.0)
+            out.append(g.ravel() / scale)
+        return jnp.concatenate(out)
+
+    def equality(x):
+        curves = chain(x)
+        k0, _ = end_curvature_vectors(curves)
+        jump = joint_curvature_jumps(
+            jax.tree_util.tree_map(lambda a: a[None], curves), allseg
+        )[0]
+        return jnp.concatenate([(k0[0] - case.start_curvature), jump.ravel()]) * chord
+
+    return objective, inequality, equality
+
+
+def _project_equalities(x, equality, steps=6):
+    """Gauss–Newton minimum-norm steps onto ``equality(x) = 0``."""
+    z, unravel = ravel_pytree(x)
+    h = lambda y: equality(unravel(y))  # noqa: E731
+    eye_eps = 1e-12
+
+    def body(_, y):
+        r = h(y)
+        jac = jax.jacfwd(h)(y)
+        a = jac @ jac.T + eye_eps * jnp.eye(r.shape[0], dtype=y.dtype)
+        step = jac.T @ jnp.linalg.solve(a, r)
+        y2 = y - step
+        return jnp.where(jnp.all(jnp.isfinite(y2)), y2, y)
+
+    return unravel(jax.lax.fori_loop(0, steps, body, z))
+
+
+def _lm_solve(objective, inequality, equality, x0, cfg):
+    """Penalty-continuation Levenberg–Marquardt on the residuals
+    ``[sqrt(objective), sqrt(ρ) relu(g), sqrt(ρ) h]`` with ``ρ`` growing
+    geometrically from ``penalty_start`` to ``penalty_end`` over ``num_steps``;
+    each step tries three dampings at once and keeps the best decrease."""
+    z0, unravel = ravel_pytree(x0)
+    dtype = z0.dtype
+
+    def resid(z, rho):
+        x = unravel(z)
+        f = objective(x)
+        g = inequality(x)
+        h = equality(x)
+        sr = jnp.sqrt(rho)
+        return jnp.concatenate(
+            [jnp.sqrt(jnp.maximum(f, 0.0))[None], sr * jax.nn.relu(g), sr * h]
+        )
+
+    def cost(z, rho):
+        r = resid(z, rho)
+        c = jnp.sum(r * r)
+        return jnp.where(jnp.isfinite(c), c, jnp.inf)
+
+    n = z0.shape[0]
+    rhos = jnp.exp(
+        jnp.linspace(
+            jnp.log(cfg.penalty_start), jnp.log(cfg.penalty_end), cfg.num_steps
+        )
+    ).astype(dtype)
+    damp = jnp.asarray([0.1, 1.0, 10.0], dtype)
+
+    def step(carry, rho):
+        z, lam = carry
+        r = resid(z, rho)
+        jac = jax.jacfwd(resid)(z, rho)
+        jtj = jac.T @ jac
+        grad = jac.T @ r
+        c0 = jnp.sum(r * r)
+
+        def trial(mult):
+            a = jtj + (lam * mult) * (jnp.diag(jnp.diag(jtj)) + 1e-9 * jnp.eye(n, dtype=dtype))
+            dz = -jnp.linalg.solve(a, grad)
+            dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
+            return z + dz, cost(z + dz, rho)
+
+        zs, cs = jax.vmap(trial)(damp)
+        i = jnp.argmin(cs)
+        better = cs[i] < c0
+        z2 = jnp.where(better, zs[i], z)
+        lam2 = jnp.where(better, lam * damp[i] * 0.5, lam * 10.0)
+        lam2 = jnp.clip(lam2, 1e-9, 1e9)
+        return (z2, lam2), None
+
+    (z, _), _ = jax.lax.scan(step, (z0, jnp.asarray(1e-2, dtype)), rhos)
+    return unravel(z), jnp.asarray(cfg.num_steps, jnp.int32)
+
+
+def _gradient_kernel(case, cfg: GradientConfig):
+    pts, dirs, codes, valid = _initial_points(case)
+    x0 = jax.vmap(lambda p, d: _x0(case, p, d))(pts, dirs)
+
+    def solve_one(x):
+        _, branch = _chain_from_x(x, case)
+        obj, ineq, eq = _constraint_fns(case, cfg, branch)
+        if cfg.solver == "auglag":
+            from ..planning._auglag import minimize_constrained
+
+            al = _al_default() if cfg.al is None else cfg.al
+            res = minimize_constrained(obj, x, inequality=ineq, equality=eq, config=al)
+            xs, iters = res.x, res.iterations
+        elif cfg.solver == "lm":
+            xs, iters = _lm_solve(obj, ineq, eq, x, cfg)
+        else:
+            raise ValueError(f"`solver` must be 'lm' or 'auglag', got {cfg.solver!r}")
+        xs = _project_equalities(xs, eq)
+        curves, _ = _chain_from_x(xs, case, branch)
+        viol = jnp.max(jax.nn.relu(ineq(xs)))
+        score = obj(xs)
+        return curves, viol, score, iters
+
+    curves, viol, score, iters = jax.vmap(solve_one)(x0)
+    viol = jnp.where(valid & jnp.isfinite(viol), viol, jnp.inf)
+    score = jnp.where(jnp.isfinite(score), score, jnp.inf)
+    # rank: sampled-feasible first (by objective), then by violation
+    rank_key = jnp.where(viol <= 1e-6, score, 1e6 + viol)
+    top = min(cfg.top, rank_key.shape[0])
+    order = jnp.argsort(rank_key)[:top]
+    picked = jax.tree_util.tree_map(lambda a: a[order], curves)
+    margins, _, _ = jax.vmap(
+        lambda c: certify_chain(c, jnp.ones((K,), bool), case, cfg.certify_samples)
+    )(picked)
+    ok = jax.vmap(lambda m: _feasible(m)[0])(margins) & jnp.isfinite(rank_key[order])
+    cviol = jnp.sum(jax.nn.relu(-jnp.where(jnp.isfinite(margins), margins, -1e9)), -1)
+    best = jnp.where(
+        jnp.any(ok), jnp.argmax(ok), jnp.argmin(cviol)
+    )  # order is by objective already
+    chain = jax.tree_util.tree_map(lambda a: a[best], picked)
+    return (
+        chain,
+        jnp.ones((K,), bool),
+        jnp.sum(iters).astype(jnp.int32),
+        codes[order[best]],
+        jnp.sum(ok).astype(jnp.int32),
+    )
+
+
+def replan_kernel(case, cfg: GradientConfig, method: str):
+    """One replan (unbatched; ``jax.vmap`` over cases, ``jax.jit`` the caller).
+
+    Returns:
+        dict with ``curves`` (PHQuintic ``(K,)``), ``segment_mask`` ``(K,)``,
+        ``margins`` ``(7,)``, ``energy``, ``length``, ``iterations``, ``route``
+        (index into :data:`ROUTE_NAMES`), ``certified_candidates``.
+    """
+    if method == "gradient":
+        chain, segm, iters, route, n_ok = _gradient_kernel(case, cfg)
+    elif method == "thesis":
+        chain, segm, iters, route = _thesis_kernel(case)
+        n_ok = jnp.asarray(-1, jnp.int32)
+    elif method == "curvature":
+        chain, segm, iters, route = _curvature_kernel(case)
+        n_ok = jnp.asarray(-1, jnp.int32)
+    else:
+        raise ValueError(
+            f"`method` must be 'curvature', 'thesis' or 'gradient', got {method!r}"
+        )
+    margins, energy, length = certify_chain(chain, segm, case, cfg.certify_samples)
+    return {
+        "curves": chain,
+        "segment_mask": segm,
+        "margins": margins,
+        "energy": energy,
+        "length": length,
+        "iterations": jnp.asarray(iters, jnp.int32),
+        "route": jnp.asarray(route, jnp.int32),
+        "certified_candidates": n_ok,
+    }

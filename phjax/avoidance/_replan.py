@@ -1,0 +1,336 @@
+"""Reactive replanning around pop-up obstacles: :func:`replan_avoidance` and the
+differentiable :func:`avoidance_cost` (thesis chapter 6, methods in
+:mod:`._kernels`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._numerics import safe_norm
+from ._kernels import MARGIN_NAMES, ROUTE_NAMES, GradientConfig, replan_kernel
+from ._problem import AvoidanceLimits, FlightState, replan_case
+
+__all__ = ["METHODS", "ReplanResult", "avoidance_cost", "replan_avoidance"]
+
+METHODS = ("curvature", "thesis", "gradient")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplanResult:
+    """A replanned path from the current state to the goal (host-side values).
+
+    Attributes:
+        method: ``"curvature"``, ``"thesis"`` or ``"gradient"``.
+        curves: :class:`phjax.PHQuintic` of batch ``(K,)`` (``K = 2``).
+        segment_mask: ``(K,)`` bool, the segments in use.
+        length: exact length [m].
+        energy: bending energy ``∫ κ² ds`` (accurate graded rule).
+        segment_length, segment_energy: ``(n,)`` per active segment.
+        max_curvature: exact ``max |κ|`` over the path.
+        margins: ``{name: margin}`` for ``curvature, torsion, clearance, climb,
+            separation, continuity, start_curvature``; ``>= 0`` when it holds
+            (clearance margin: certified distance minus Rs).
+        feasible: every margin ``>= 0`` (curvature continuous, G², included).
+        feasible_g1: every margin except the two G² ones (continuity at the
+            join, curvature match at the start): the baselines' own standard.
+        reason: why it is infeasible (``""`` when feasible).
+        iterations: optimiser iterations (gradient: L-BFGS steps over all
+            initialisations) or search steps (thesis: curvature increases of
+            the first segment; curvature: gain pairs evaluated).
+        route: which way won (``"left"``, ``"right"``, ``"over"``,
+            ``"corridor"``, ``"thesis-pose"``, ...).
+        certified_candidates: gradient: initialisations that certified.
+        solve_time_s: wall time of the jitted replan (after compile on reuse).
+    """
+
+    method: str
+    curves: object
+    segment_mask: np.ndarray
+    length: float
+    energy: float
+    segment_length: np.ndarray
+    segment_energy: np.ndarray
+    max_curvature: float
+    margins: dict
+    feasible: bool
+    feasible_g1: bool
+    reason: str
+    iterations: int
+    route: str
+    certified_candidates: int
+    solve_time_s: float
+
+    def to_dict(self) -> dict:
+        cp = np.asarray(self.curves.control_points)
+        num = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
+        return {
+            "method": self.method,
+            "segments": [
+                {"control_points": cp[k].tolist()}
+                for k in range(cp.shape[0])
+                if self.segment_mask[k]
+            ],
+            "length": num(self.length),
+            "bending_energy": num(self.energy),
+            "max_curvature": num(self.max_curvature),
+            "margins": {k: num(v) for k, v in self.margins.items()},
+            "feasible": bool(self.feasible),
+            "feasible_g1": bool(self.feasible_g1),
+            "reason": self.reason,
+            "iterations": int(self.iterations),
+            "route": self.route,
+            "solve_time_s": float(self.solve_time_s),
+        }
+
+
+@functools.partial(jax.jit, static_argnames=("method",))
+def _replan_jit(case, cfg, method):
+    return replan_kernel(case, cfg, method)
+
+
+def _goal_blocked(case_np, obstacles, limits):
+    g = np.asarray(case_np.goal, float)
+    s = np.asarray(case_np.start, float)
+    for which, p in (("goal", g), ("current position", s)):
+        for j, ob in enumerate(obstacles):
+            if hasattr(ob, "as_obstacle"):
+                ob = ob.as_obstacle()
+            d = ob.distance(p)
+            if d < limits.safety_radius:
+                return (
+                    f"the {which} {np.round(p, 6).tolist()} is {d:.6g} m from "
+                    f"obstacles[{j}] ({ob.kind}), less than the safety radius "
+                    f"{limits.safety_radius:.6g} m: no safe path exists"
+                )
+    return ""
+
+
+def replan_avoidance(
+    current_pose,
+    goal_pose,
+    obstacles,
+    limits: AvoidanceLimits,
+    *,
+    method: str = "gradient",
+    primary: int | None = None,
+    others=None,
+    others_radius=None,
+    times=None,
+    obstacle_capacity: int = 4,
+    config: GradientConfig | None = None,
+    dtype=None,
+) -> ReplanResult:
+    """Replan from the current state to the goal around known obstacles.
+
+    Args:
+        current_pose: :class:`FlightState` (position, unit tangent, current
+            curvature: the new path starts with that curvature, G²) or a
+            :class:`phjax.Pose` (straight flight, zero curvature).
+        goal_pose: the mission's :class:`phjax.Pose`.
+        obstacles: :class:`phjax.Obstacle` / :class:`ObstacleDescription`
+            sequence (known and popped up), at most ``obstacle_capacity``.
+        limits: :class:`AvoidanceLimits` of the vehicle.
+        method: ``"gradient"`` (default), ``"thesis"`` or ``"curvature"``.
+        primary: index of the obstacle that triggered the replan (default last).
+        others, others_radius, times: the other vehicles' positions
+            ``(N, T, dim)`` at ``times`` ``(T,)`` seconds from now, and their
+            safety radii ``(N,)``: separation ``Rs + Rs_j`` is kept and certified.
+        obstacle_capacity: static obstacle capacity (one compile per value).
+        config: :class:`GradientConfig` (None: defaults).
+        dtype: float dtype (default JAX's default float).
+
+    Returns:
+        :class:`ReplanResult`; ``feasible`` False with ``reason`` when no
+        certified path was found (e.g. an obstacle covers the goal).
+
+    Raises:
+        ValueError: bad method or inputs (one line naming the argument).
+
+    Examples:
+        >>> import jax; jax.config.update("jax_enable_x64", True)
+        >>> from phjax import Obstacle, Pose
+        >>> box = Obstacle("box", min=(10.0, 17.0), max=(20.0, 27.0))
+        >>> r = replan_avoidance(Pose.from_heading((14.0, 6.0), 60.0),
+        ...                      Pose.from_heading((17.0, 40.0), 60.0), [box],
+        ...                      AvoidanceLimits(max_curvature=1 / 3))
+        >>> r.feasible, r.length < 39.27
+        (True, True)
+    """
+    if method not in METHODS:
+        raise ValueError(
+            f"`method` must be 'curvature', 'thesis' or 'gradient', got {method!r}"
+        )
+    if not isinstance(limits, AvoidanceLimits):
+        raise TypeError(
+            f"`limits` must be an AvoidanceLimits, got {type(limits).__name__}"
+        )
+    obstacles = list(obstacles)
+    case = replan_case(
+        current_pose,
+        goal_pose,
+        obstacles,
+        limits,
+        obstacle_capacity=obstacle_capacity,
+        primary=primary,
+        others=others,
+        others_radius=others_radius,
+        times=times,
+        dtype=dtype,
+    )
+    cfg = GradientConfig() if config is None else config
+    cfg = jax.tree_util.tree_map(lambda x: jnp.asarray(x, case.start.dtype), cfg)
+    blocked = _goal_blocked(case, obstacles, limits)
+    t0 = time.perf_counter()
+    out = _replan_jit(case, cfg, method)
+    out = jax.block_until_ready(out)
+    elapsed = time.perf_counter() - t0
+    return _result(out, method, elapsed, blocked)
+
+
+def _result(out, method, elapsed, blocked="") -> ReplanResult:
+    from .. import PHQuintic, arc_length, bending_energy, max_curvature
+
+    out = jax.tree_util.tree_map(np.asarray, out)
+    curves = PHQuintic(
+        jnp.asarray(out["curves"].control_points), jnp.asarray(out["curves"].preimage)
+    )
+    segm = np.asarray(out["segment_mask"], bool)
+    seg_e = np.asarray(bending_energy(curves))[segm]
+    seg_l = np.asarray(arc_length(curves))[segm]
+    kmax = float(np.max(np.asarray(max_curvature(curves))[segm]))
+    margins = {k: float(v) for k, v in zip(MARGIN_NAMES, out["margins"])}
+    ok = all(v >= 0 for v in margins.values())
+    ok_g1 = all(margins[k] >= 0 for k in MARGIN_NAMES[:5])
+    reason = blocked
+    if blocked:
+        ok = ok_g1 = False
+    elif not ok:
+        bad = [f"{k} margin {v:.3g}" for k, v in margins.items() if not v >= 0]
+        reason = "violated: " + ", ".join(bad)
+    return ReplanResult(
+        method=method,
+        curves=curves,
+        segment_mask=segm,
+        length=float(np.sum(seg_l)),
+        energy=float(np.sum(seg_e)),
+        segment_length=seg_l,
+        segment_energy=seg_e,
+        max_curvature=kmax,
+        margins=margins,
+        feasible=bool(ok),
+        feasible_g1=bool(ok_g1),
+        reason=reason,
+        iterations=int(out["iterations"]),
+        route=ROUTE_NAMES[int(out["route"])],
+        certified_candidates=int(out["certified_candidates"]),
+        solve_time_s=float(elapsed),
+    )
+
+
+# ---------------------------------------------------------------- the cost
+
+
+def avoidance_cost(
+    waypoints,
+    current_pose,
+    goal_pose,
+    obstacles,
+    limits: AvoidanceLimits,
+    *,
+    length_weight=1.0,
+    penalty=100.0,
+    num_samples: int = 24,
+):
+    """Penalised energy/length objective of a path through intermediate waypoints.
+
+    The path is the chain of minimum-energy PH quintics (planar: the branch of
+    least energy, chosen without gradient; spatial: free angles 0) from the
+    current state through the waypoints to the goal, C¹ at every waypoint. The
+    cost is ``E chord + w L / chord + penalty (clearance² + curvature-excess² +
+    G²-mismatch²)``, all terms smooth almost everywhere, so ``jax.grad`` with
+    respect to ``waypoints`` drives an ordinary optax loop.
+
+    Args:
+        waypoints: ``(W, 2 dim)`` rows ``(position, derivative vector)`` (the
+            Hermite data at each waypoint) or ``(W, dim)`` positions (the
+            derivative is then the chord-weighted direction from the previous
+            to the next node).
+        current_pose: :class:`FlightState` or :class:`phjax.Pose`.
+        goal_pose: :class:`phjax.Pose`.
+        obstacles: sequence of :class:`phjax.Obstacle` / descriptions.
+        limits: :class:`AvoidanceLimits`.
+        length_weight, penalty: weights (arrays allowed: no recompiles).
+        num_samples: static Gauss–Legendre samples per segment.
+
+    Returns:
+        ``()`` scalar in the dtype of ``waypoints``; jit-able (close over the
+        host-side poses, obstacles and limits) and differentiable.
+
+    Examples:
+        >>> import jax, jax.numpy as jnp
+        >>> jax.config.update("jax_enable_x64", True)
+        >>> from phjax import Obstacle, Pose
+        >>> cost = lambda w: avoidance_cost(
+        ...     w, Pose.from_heading((14.0, 6.0), 60.0),
+        ...     Pose.from_heading((17.0, 40.0), 60.0),
+        ...     [Obstacle("box", min=(10.0, 17.0), max=(20.0, 27.0))],
+        ...     AvoidanceLimits(max_curvature=1 / 3))
+        >>> g = jax.grad(cost)(jnp.array([[23.0, 22.0]]))
+        >>> bool(jnp.all(jnp.isfinite(g)))
+        True
+    """
+    from .. import arc_length
+    from ..planning._costs import end_curvature_vectors, sampled_geometry
+    from ._kernels import _clearance, _gl, _segment
+
+    waypoints = jnp.asarray(waypoints)
+    if not jnp.issubdtype(waypoints.dtype, jnp.floating):
+        waypoints = waypoints.astype(jnp.result_type(float))
+    dtype = waypoints.dtype
+    case = replan_case(current_pose, goal_pose, obstacles, limits, dtype=dtype,
+                       obstacle_capacity=max(1, len(list(obstacles))))
+    dim = case.dim
+    if waypoints.ndim != 2 or waypoints.shape[-1] not in (dim, 2 * dim):
+        raise ValueError(
+            f"`waypoints` must have shape (W, {dim}) or (W, {2 * dim}), got "
+            f"{tuple(waypoints.shape)}"
+        )
+    pos = jnp.concatenate([case.start[None], waypoints[:, :dim], case.goal[None]])
+    chords = safe_norm(pos[1:] - pos[:-1])  # (W + 1,)
+    if waypoints.shape[-1] == 2 * dim:
+        inner = waypoints[:, dim:]
+    else:
+        from .._numerics import safe_normalize
+
+        u = safe_normalize(pos[2:] - pos[:-2])
+        inner = 0.5 * (chords[1:] + chords[:-1])[:, None] * u
+    d_start = jnp.concatenate(
+        [(chords[0] * case.start_direction)[None], inner], 0
+    )
+    d_end = jnp.concatenate([inner, (chords[-1] * case.goal_direction)[None]], 0)
+    curves = _segment(pos[:-1], d_start, pos[1:], d_end)  # (W + 1,)
+    tg, wg = _gl(num_samples, dtype)
+    pts, kap, _, dens = sampled_geometry(curves, tg)
+    chord = safe_norm(case.goal - case.start)
+    energy = jnp.sum(dens * wg)
+    length = jnp.sum(arc_length(curves))
+    rs = case.safety_radius
+    clr = jax.nn.relu(rs - _clearance(pts, case)) / rs
+    kex = jax.nn.relu(kap / case.max_curvature - 1.0)
+    k0, k1 = end_curvature_vectors(curves)
+    g2 = jnp.concatenate(
+        [(k0[0] - case.start_curvature), (k0[1:] - k1[:-1]).ravel()]
+    ) / case.max_curvature
+    pen = jnp.mean(clr**2) + jnp.mean(kex**2) + jnp.mean(g2**2)
+    w = jnp.asarray(length_weight, dtype)
+    return energy * chord + w * length / chord + jnp.asarray(penalty, dtype) * pen
+
+
+__all__ += ["AvoidanceLimits", "FlightState"]
