@@ -10,3 +10,8 @@ from ._problem import FlightState as FlightState
 from ._replan import ReplanResult as ReplanResult
 from ._replan import avoidance_cost as avoidance_cost
 from ._replan import replan_avoidance as replan_avoidance
+from ._simulate import FlightResult as FlightResult
+from ._simulate import hermite_plan as hermite_plan
+from ._simulate import parse_popups as parse_popups
+from ._simulate import simulate_flight as simulate_flight
+from ._simulate import split_segment as split_segment

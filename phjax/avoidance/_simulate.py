@@ -1,0 +1,573 @@
+"""In-flight simulation: cameras see pop-up obstacles, vehicles replan (thesis fig 6.18).
+
+Vehicles fly their chains at constant airspeed (position at exact arc length
+``V t``); a camera on each vehicle's rotation-minimising frame
+(:func:`phjax.chain_rmf_frames`, :func:`phjax.camera_pose_from_frame`) takes a
+view every ``interval_s``. A pop-up is seen when some of its boundary points
+facing the camera are inside the field of view and range
+(:func:`phjax.in_field_of_view`) after its ``appears_at_s``. The first view gives
+the thesis' description (:func:`describe_obstacle`) from the measured visible
+points: with one camera, points carry isotropic noise ``gps_noise + range
+pixel_noise / f``; when another vehicle sees the same points at the same instant
+they are triangulated cooperatively (:func:`phjax.triangulate` with its
+covariance). Later views grow the description (union of boxes). Whenever the
+description (new or grown) is closer to a vehicle's remaining path than its
+safety radius, that vehicle replans from its current state (position, tangent,
+curvature: G²) with :func:`replan_avoidance`, keeping the separation from the
+others' remaining paths. With ``equal_length`` the arrival-time spread is
+reported (the others are not re-timed).
+
+2D scenarios fly at altitude 0; pop-ups are vertical prisms and the camera is
+level (tilt 0). The time loop runs over events (detections and replans) on the
+host; each search for the next view is one vectorised evaluation over all
+acquisition times, vehicles and boundary points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "FlightResult",
+    "hermite_plan",
+    "parse_popups",
+    "simulate_flight",
+    "split_segment",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class Popup:
+    """A pop-up obstacle: the true obstacle and when it appears [s]."""
+
+    obstacle: object
+    appears_at_s: float = 0.0
+
+
+def parse_popups(data, dim: int, *, source: str = "<dict>") -> tuple[Popup, ...]:
+    """Validate the ``[[popups]]`` tables (the ``[[obstacles]]`` fields plus an
+    optional ``appears_at_s >= 0``).
+
+    Raises:
+        ScenarioError: one line ``"<source>: popups[i].<field>: <problem>"``.
+    """
+    from ..planning._scenario import _Ctx, _parse_obstacle
+
+    ctx = _Ctx(source)
+    if data is None:
+        return ()
+    if not isinstance(data, (list, tuple)):
+        ctx.fail("popups", "expected an array of tables")
+    out = []
+    for i, x in enumerate(data):
+        f = f"popups[{i}]"
+        x = ctx.table(f, x)
+        rest = {k: v for k, v in x.items() if k != "appears_at_s"}
+        ob = _parse_obstacle(ctx, f, rest, dim)
+        t = 0.0
+        if "appears_at_s" in x:
+            t = ctx.number(f"{f}.appears_at_s", x["appears_at_s"])
+            if t < 0:
+                ctx.fail(f"{f}.appears_at_s", f"must be >= 0, got {t!r}")
+        out.append(Popup(ob, t))
+    return tuple(out)
+
+
+# ---------------------------------------------------------------- curve tools
+
+
+def split_segment(curve, t):
+    """Split PH quintics at ``t``: ``(left on [0, t], right on [t, 1])``, both PH.
+
+    Control points by de Casteljau; preimages by de Casteljau on ``w`` scaled by
+    ``sqrt(t)`` and ``sqrt(1 - t)`` (the hodograph of ``r(t u)`` is ``t w(t u)^2``).
+    """
+    from .. import PHQuintic
+    from ..geometry._bernstein import de_casteljau_split
+
+    t = jnp.asarray(t, curve.dtype)
+    _, cl, cr = de_casteljau_split(curve.control_points, t)
+    _, wl, wr = de_casteljau_split(curve.preimage, t)
+    sl = jnp.sqrt(jnp.maximum(t, 0.0))[..., None, None]
+    sr = jnp.sqrt(jnp.maximum(1.0 - t, 0.0))[..., None, None]
+    return PHQuintic(cl, wl * sl), PHQuintic(cr, wr * sr)
+
+
+def _lift(curves):
+    """Planar PH quintics as spatial ones at altitude 0 (preimage (u, 0, 0, v))."""
+    from .. import PHQuintic
+
+    if curves.dim == 3:
+        return curves
+    cp = curves.control_points
+    cp3 = jnp.concatenate([cp, jnp.zeros_like(cp[..., :1])], -1)
+    w = curves.preimage
+    z = jnp.zeros_like(w[..., :1])
+    return PHQuintic(cp3, jnp.concatenate([w[..., :1], z, z, w[..., 1:]], -1))
+
+
+class _Chain:
+    """A vehicle's current plan: segments flown from arc length 0 at time ``t0``."""
+
+    def __init__(self, curves, mask, t0, speed):
+        from .. import arc_length
+
+        self.curves = curves
+        self.mask = np.asarray(mask, bool)
+        self.t0 = float(t0)
+        self.speed = float(speed)
+        self.seg_len = np.where(self.mask, np.asarray(arc_length(curves)), 0.0)
+        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self.length = float(self.cum[-1])
+
+    def locate(self, s):
+        """Segment index and parameter at arc lengths ``s`` (array)."""
+        from .. import param_at_arc_length
+
+        s = np.clip(np.asarray(s, float), 0.0, self.length)
+        n = int(self.mask.sum())
+        k = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, n - 1)
+        local = np.clip(s - self.cum[k], 0.0, self.seg_len[k])
+        seg = jax.tree_util.tree_map(lambda a: a[k], self.curves)
+        t = np.asarray(param_at_arc_length(seg, jnp.asarray(local)[..., None]))[..., 0]
+        return k, np.clip(t, 0.0, 1.0)
+
+    def state(self, time):
+        """Position, unit tangent and curvature at ``time`` (a float)."""
+        from .. import evaluate
+
+        s = self.speed * (time - self.t0)
+        k, t = self.locate(np.array([s]))
+        seg = jax.tree_util.tree_map(lambda a: a[int(k[0])], self.curves)
+        tt = jnp.asarray(t)
+        d1 = np.asarray(evaluate(seg, tt, derivative=1))[0]
+        d2 = np.asarray(evaluate(seg, tt, derivative=2))[0]
+        p = np.asarray(evaluate(seg, tt))[0]
+        sp = np.linalg.norm(d1)
+        if d1.shape[0] == 2:
+            kap = np.array([(d1[0] * d2[1] - d1[1] * d2[0]) / sp**3])
+        else:
+            kap = np.cross(np.cross(d1, d2), d1) / sp**4
+        return p, d1 / sp, kap, int(k[0]), float(t[0])
+
+    def cut(self, time):
+        """``(flown, remaining)``: lists of segments before/after ``time``."""
+        _, _, _, k, t = self.state(time)
+        seg = jax.tree_util.tree_map(lambda a: a[k], self.curves)
+        left, right = split_segment(seg, t)
+        idx = np.flatnonzero(self.mask)
+        flown = [self._seg(j) for j in idx if j < k] + ([left] if t > 1e-12 else [])
+        rest = ([right] if t < 1 - 1e-12 else []) + [self._seg(j) for j in idx if j > k]
+        return flown, rest
+
+    def _seg(self, j):
+        return jax.tree_util.tree_map(lambda a: a[j], self.curves)
+
+    def positions(self, times):
+        """Positions at ``times`` (clipped to the chain), ``(T, dim)``."""
+        from .. import evaluate
+
+        s = self.speed * (np.asarray(times, float) - self.t0)
+        k, t = self.locate(s)
+        pts = np.asarray(evaluate(self.curves, jnp.asarray(t)))  # (K, T, dim)
+        return pts[k, np.arange(len(k))]
+
+    def frames(self, times):
+        """Positions ``(T, 3)`` and RMF frames ``(T, 3, 3)`` at ``times``."""
+        from .. import chain_rmf_frames, evaluate
+
+        s = self.speed * (np.asarray(times, float) - self.t0)
+        k, t = self.locate(s)
+        lifted = _lift(self.curves)
+        tk = jnp.broadcast_to(jnp.asarray(t), (self.mask.shape[0], len(t)))
+        fr = np.asarray(chain_rmf_frames(lifted, tk, mask=jnp.asarray(self.mask)))
+        pts = np.asarray(evaluate(lifted, jnp.asarray(t)))
+        n = np.arange(len(k))
+        return pts[k, n], fr[k, n]
+
+
+def _stack_segments(segs):
+    from .. import PHQuintic
+
+    return PHQuintic(
+        jnp.stack([s.control_points for s in segs]),
+        jnp.stack([s.preimage for s in segs]),
+    )
+
+
+def _boundary_points(ob, dim):
+    """Boundary samples of an obstacle and outward normals, 3D ``(P, 3)`` each."""
+    if ob.is_ball:
+        c, r = np.asarray(ob.center), ob.radius
+        if dim == 2:
+            a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+            n = np.stack([np.cos(a), np.sin(a), 0 * a], -1)
+            return np.concatenate([c, [0.0]]) + r * n, n
+        g = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1]), -1).reshape(-1, 3)
+        g = g[np.any(g != 0, -1)].astype(float)
+        n = g / np.linalg.norm(g, axis=-1, keepdims=True)
+        return c + r * n, n
+    lo, hi = np.asarray(ob.min), np.asarray(ob.max)
+    if dim == 2:
+        u = np.linspace(0, 1, 9)
+        pts, nrm = [], []
+        for axis in (0, 1):
+            for side, val in ((-1, lo[axis]), (1, hi[axis])):
+                other = 1 - axis
+                q = np.zeros((len(u), 2))
+                q[:, axis] = val
+                q[:, other] = lo[other] + u * (hi[other] - lo[other])
+                nn = np.zeros((len(u), 2))
+                nn[:, axis] = side
+                pts.append(q)
+                nrm.append(nn)
+        p = np.concatenate(pts)
+        n = np.concatenate(nrm)
+        z = np.zeros((len(p), 1))
+        return np.concatenate([p, z], -1), np.concatenate([n, z], -1)
+    g = np.stack(np.meshgrid([0, 0.5, 1], [0, 0.5, 1], [0, 0.5, 1]), -1).reshape(-1, 3)
+    g = g[np.any((g == 0) | (g == 1), -1)]
+    p = lo + g * (hi - lo)
+    n = np.where(g == 0, -1.0, np.where(g == 1, 1.0, 0.0))
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    return p, n
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightResult:
+    """Outcome of :func:`simulate_flight` (host-side values).
+
+    Attributes:
+        names: vehicle names.
+        flown: per vehicle, the whole flown path as a :class:`phjax.PHQuintic`
+            of batch ``(n_i,)`` (pieces before each replan, then the last plan).
+        events: dicts ``{time_s, vehicle, kind, obstacle, clearance, ...}`` with
+            ``kind`` ``"detected"`` (estimated ``center``, ``radius``, ``lo``,
+            ``hi``, ``covariance``, ``cooperative``), ``"replanned"`` (``method``,
+            ``feasible``, ``reason``, ``route``, ``solve_time_s``, certified
+            ``clearance``) or ``"cleared"`` (the true clearance of the flown path).
+        replans: the :class:`ReplanResult` of every replan, in order.
+        joins: per replan, ``(vehicle, position gap, tangent gap, curvature gap)``.
+        arrival_times: ``(n,)`` [s]; arrival_spread: max - min [s].
+        min_clearance: ``(n,)`` true clearance of the flown paths from every
+            obstacle (known and pop-up) minus nothing (distance [m]).
+        feasible: every replan certified and every flown path clear by Rs.
+    """
+
+    names: tuple
+    flown: tuple
+    events: tuple
+    replans: tuple
+    joins: tuple
+    arrival_times: np.ndarray
+    arrival_spread: float
+    min_clearance: np.ndarray
+    feasible: bool
+
+
+def simulate_flight(
+    scenario,
+    *,
+    method: str = "gradient",
+    initial=None,
+    plan_config=None,
+    config=None,
+    seed: int = 0,
+    max_events: int = 12,
+    obstacle_capacity: int = 4,
+    others_samples: int = 32,
+) -> FlightResult:
+    """Fly a scenario with pop-up obstacles, detecting and replanning (module doc).
+
+    Args:
+        scenario: :class:`phjax.Scenario` with ``[[popups]]`` and optional
+            ``[cameras]`` sections.
+        method: replanning method of :func:`replan_avoidance`.
+        initial: the initial plan: a :class:`phjax.PlanResult` or
+            ``(curves (n, K), segment_mask (n, K))``; None plans with
+            :func:`phjax.plan_swarm` (``plan_config``).
+        config: :class:`GradientConfig` for the replans.
+        seed: seed of the measurement noise.
+        max_events: most detection instants handled (a guard).
+        obstacle_capacity: static obstacle capacity of the replans.
+        others_samples: time samples of the other vehicles' paths (separation).
+
+    Returns:
+        :class:`FlightResult`.
+    """
+    from .. import in_field_of_view, triangulate
+    from ..perception import camera_pose_from_frame
+    from ..planning import parse_cameras
+    from ._problem import AvoidanceLimits, FlightState
+    from ._replan import replan_avoidance
+
+    dim = scenario.dimension
+    popups = parse_popups(scenario.sections.get("popups"), dim, source=scenario.name)
+    cams = parse_cameras(scenario.sections.get("cameras"), source=scenario.name)
+    rng = np.random.default_rng(seed)
+    if initial is None:
+        from .. import plan_swarm
+
+        initial = plan_swarm(scenario, config=plan_config)
+    elif isinstance(initial, str):
+        if initial != "hermite":
+            raise ValueError(f"`initial` must be None, 'hermite', a PlanResult or "
+                             f"(curves, segment_mask), got {initial!r}")
+        initial = hermite_plan(scenario)
+    if hasattr(initial, "curves"):
+        curves0, segm0 = initial.curves, np.asarray(initial.segment_mask)
+    else:
+        curves0, segm0 = initial
+        segm0 = np.asarray(segm0)
+    veh = scenario.vehicles
+    n = len(veh)
+    chains = [
+        _Chain(jax.tree_util.tree_map(lambda a: a[i], curves0), segm0[i], 0.0, v.speed)
+        for i, v in enumerate(veh)
+    ]
+    flown = [[] for _ in range(n)]
+    camera = cams.camera()
+    tilt = 0.0 if dim == 2 else math.radians(cams.tilt_deg)
+    sigma_b = cams.pixel_noise / cams.focal_px
+    known = [ob for ob in scenario.obstacles]
+    described: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    bpts = [_boundary_points(p.obstacle, dim) for p in popups]
+    events, replans, joins = [], [], []
+    limits = [AvoidanceLimits.from_vehicle(v) for v in veh]
+    now = 0.0
+    dt = cams.interval_s
+
+    def arrival(i):
+        return chains[i].t0 + chains[i].length / chains[i].speed
+
+    for _ in range(max_events):
+        t_end = max(arrival(i) for i in range(n))
+        t_first = now if not events else now + dt
+        times = np.arange(t_first, t_end, dt) if popups else np.zeros(0)
+        if times.size == 0:
+            break
+        seen = np.zeros((len(times), n, len(popups)), bool)
+        vis_all = {}
+        for i in range(n):
+            c, fr = chains[i].frames(np.minimum(times, arrival(i)))
+            R = np.asarray(camera_pose_from_frame(jnp.asarray(fr), tilt))
+            for j, (pts, nrm) in enumerate(bpts):
+                fov = np.asarray(
+                    in_field_of_view(camera, R[:, None], c[:, None], pts[None])
+                )
+                facing = np.einsum("pd,tpd->tp", nrm, c[:, None] - pts[None]) > 0
+                active = times >= popups[j].appears_at_s
+                flying = times <= arrival(i)
+                vis = fov & facing & active[:, None] & flying[:, None]
+                if j in described:
+                    lo, hi = described[j]
+                    p2 = pts[:, :dim]
+                    inside = np.all((p2 >= lo - 1e-6) & (p2 <= hi + 1e-6), -1)
+                    new = vis & ~inside[None]
+                    seen[:, i, j] = new.sum(-1) >= 1
+                else:
+                    seen[:, i, j] = vis.sum(-1) >= 2
+                vis_all[i, j] = (vis, c, R)
+        hit = np.flatnonzero(seen.any(axis=(1, 2)))
+        if hit.size == 0:
+            break
+        k = int(hit[0])
+        now = float(times[k])
+        for j in range(len(popups)):
+            viewers = [i for i in range(n) if vis_all[i, j][0][k].sum() >= 1]
+            if not seen[k, :, j].any():
+                continue
+            first = int(np.flatnonzero(seen[k, :, j])[0])
+            pts = bpts[j][0]
+            vis0, c0, R0 = vis_all[first, j]
+            mask = vis0[k]
+            truth = pts[mask]
+            coop = [i for i in viewers if i != first and vis_all[i, j][0][k][mask].all()]
+            if coop:
+                other = coop[0]
+                cs = np.stack([c0[k], vis_all[other, j][1][k]])
+                d = truth[:, None, :] - cs[None]
+                d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+                d = d + sigma_b * rng.standard_normal(d.shape)
+                cn = cs[None] + cams.gps_noise * rng.standard_normal((len(truth), 2, 3))
+                tri = triangulate(
+                    jnp.asarray(cn), jnp.asarray(d),
+                    position_sigma=max(cams.gps_noise, 1e-6),
+                    bearing_sigma=max(sigma_b, 1e-9),
+                )
+                est = np.asarray(tri.estimate)
+                cov = np.mean(np.asarray(tri.covariance), 0)
+            else:
+                rng_m = np.linalg.norm(truth - c0[k], axis=-1)
+                sig = cams.gps_noise + rng_m * sigma_b
+                est = truth + sig[:, None] * rng.standard_normal(truth.shape)
+                cov = np.eye(3) * float(np.mean(sig**2))
+            if dim == 2:
+                est = est[:, :2]
+            from ._describe import describe_obstacle
+
+            desc = describe_obstacle(jnp.asarray(est), jnp.asarray(c0[k][:dim]))
+            lo, hi = np.asarray(desc.lo), np.asarray(desc.hi)
+            if j in described:
+                lo = np.minimum(lo, described[j][0])
+                hi = np.maximum(hi, described[j][1])
+            described[j] = (lo, hi)
+            events.append({
+                "time_s": now,
+                "vehicle": veh[first].name,
+                "kind": "detected",
+                "obstacle": j,
+                "clearance": None,
+                "center": (0.5 * (lo + hi)).tolist(),
+                "radius": float(0.5 * np.linalg.norm(hi - lo)),
+                "lo": lo.tolist(),
+                "hi": hi.tolist(),
+                "covariance": np.asarray(cov).tolist(),
+                "cooperative": bool(coop),
+                "position": c0[k][:dim].tolist(),
+            })
+        # conflicts: every vehicle whose remaining path comes too close
+        from ..planning import Obstacle
+
+        boxes = [Obstacle("box", min=tuple(lo), max=tuple(hi))
+                 for lo, hi in described.values()]
+        order = list(described.keys())
+        for i in range(n):
+            if now >= arrival(i):
+                continue
+            _, rest = chains[i].cut(now)
+            if not rest:
+                continue
+            seg = _stack_segments(rest)
+            from ._describe import path_clearance
+
+            los = jnp.asarray(np.stack([b.min for b in boxes]))
+            his = jnp.asarray(np.stack([b.max for b in boxes]))
+            clr = np.asarray(path_clearance(seg, jnp.ones(len(rest), bool), los, his))
+            if not np.min(clr) < limits[i].safety_radius:
+                continue
+            p, u, kap, _, _ = chains[i].state(now)
+            obstacles = (known + boxes)[-obstacle_capacity:]
+            prim = len(obstacles) - len(boxes) + int(np.argmin(clr))
+            tt = np.linspace(0.0, max(t_end - now, dt), others_samples)
+            oth = [chains[m].positions(now + tt) for m in range(n) if m != i]
+            ors = [limits[m].safety_radius for m in range(n) if m != i]
+            res = replan_avoidance(
+                FlightState(p, u, kap), veh[i].goal, obstacles, limits[i],
+                method=method, primary=prim,
+                others=np.stack(oth) if oth else None,
+                others_radius=np.asarray(ors) if oth else None,
+                times=tt if oth else None,
+                obstacle_capacity=obstacle_capacity, config=config,
+            )
+            flown_part, _ = chains[i].cut(now)
+            flown[i].extend(flown_part)
+            joins.append(_join_gaps(veh[i].name, p, u, kap, res))
+            chains[i] = _Chain(res.curves, res.segment_mask, now, veh[i].speed)
+            replans.append(res)
+            events.append({
+                "time_s": now,
+                "vehicle": veh[i].name,
+                "kind": "replanned",
+                "obstacle": order[int(np.argmin(clr))],
+                "clearance": res.margins["clearance"] + limits[i].safety_radius,
+                "method": method,
+                "feasible": res.feasible,
+                "reason": res.reason,
+                "route": res.route,
+                "solve_time_s": res.solve_time_s,
+            })
+    # finish: the rest of every chain is flown
+    out, mins = [], []
+    truths = list(scenario.obstacles) + [p.obstacle for p in popups]
+    for i in range(n):
+        rest = [chains[i]._seg(j) for j in np.flatnonzero(chains[i].mask)]
+        segs = flown[i] + rest
+        path = _stack_segments(segs)
+        out.append(path)
+        mins.append(_true_clearance(path, truths))
+    for j, p in enumerate(popups):
+        if j in described:
+            d = [_true_clearance(out[i], [p.obstacle]) for i in range(n)]
+            i = int(np.argmin(d))
+            events.append({
+                "time_s": arrival(i),
+                "vehicle": veh[i].name,
+                "kind": "cleared",
+                "obstacle": j,
+                "clearance": float(d[i]),
+            })
+    arr = np.array([arrival(i) for i in range(n)])
+    ok = all(r.feasible for r in replans) and all(
+        m >= lim.safety_radius for m, lim in zip(mins, limits)
+    )
+    return FlightResult(
+        names=tuple(v.name for v in veh),
+        flown=tuple(out),
+        events=tuple(sorted(events, key=lambda e: e["time_s"])),
+        replans=tuple(replans),
+        joins=tuple(joins),
+        arrival_times=arr,
+        arrival_spread=float(arr.max() - arr.min()),
+        min_clearance=np.asarray(mins),
+        feasible=bool(ok),
+    )
+
+
+def hermite_plan(scenario):
+    """The thesis' chapter-2 initial paths: per vehicle the minimum-energy PH
+    quintic Hermite interpolant with end derivatives ``chord * tangent``
+    (planar: the best of four branches; spatial: free angles 0). Returns
+    ``(curves (n, K=1), segment_mask (n, 1))``; no obstacles are considered."""
+    from ._kernels import _segment
+
+    p0 = np.array([v.start.position for v in scenario.vehicles])
+    p1 = np.array([v.goal.position for v in scenario.vehicles])
+    u0 = np.array([v.start.direction for v in scenario.vehicles])
+    u1 = np.array([v.goal.direction for v in scenario.vehicles])
+    ch = np.linalg.norm(p1 - p0, axis=-1, keepdims=True)
+    c = _segment(jnp.asarray(p0), jnp.asarray(ch * u0), jnp.asarray(p1),
+                 jnp.asarray(ch * u1))
+    c = jax.tree_util.tree_map(lambda a: a[:, None], c)
+    return c, np.ones((len(p0), 1), bool)
+
+
+def _join_gaps(name, p, u, kap, res):
+    from ..planning._costs import end_curvature_vectors
+
+    c = res.curves
+    p0 = np.asarray(c.control_points[0, 0])
+    d0 = 5.0 * np.asarray(c.control_points[0, 1] - c.control_points[0, 0])
+    k0 = np.asarray(end_curvature_vectors(c)[0][0])
+    return (
+        name,
+        float(np.linalg.norm(p0 - p)),
+        float(np.linalg.norm(d0 / np.linalg.norm(d0) - u)),
+        float(np.linalg.norm(k0 - kap)),
+    )
+
+
+def _true_clearance(path, obstacles, num=2000):
+    """Smallest distance of a chain to exact obstacles (dense samples)."""
+    from .. import evaluate
+
+    if not obstacles:
+        return math.inf
+    t = jnp.linspace(0.0, 1.0, num, dtype=path.dtype)
+    pts = np.asarray(evaluate(path, t)).reshape(-1, path.dim)
+    best = math.inf
+    for ob in obstacles:
+        if ob.is_ball:
+            d = np.linalg.norm(pts - np.asarray(ob.center), axis=-1) - ob.radius
+        else:
+            lo, hi = np.asarray(ob.min), np.asarray(ob.max)
+            d = np.linalg.norm(np.maximum(np.maximum(lo - pts, pts - hi), 0.0), axis=-1)
+            inside = np.all((pts >= lo) & (pts <= hi), -1)
+            d = np.where(inside, -1.0, d)
+        best = min(best, float(d.min()))
+    return best
