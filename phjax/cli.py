@@ -40,6 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
         add_plan_parser = None
     if add_plan_parser is not None:
         add_plan_parser(sub)
+    try:
+        from .avoidance._cli import add_avoid_parser
+    except ImportError:  # avoidance not installed in this build
+        add_avoid_parser = None
+    if add_avoid_parser is not None:
+        add_avoid_parser(sub)
     return p
 
 

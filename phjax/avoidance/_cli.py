@@ -1,0 +1,183 @@
+"""The ``phjax avoid`` verb: fly a scenario with pop-up obstacles, replan, report.
+
+``phjax avoid SCENARIO --out DIR [--method curvature|thesis|gradient]
+[--initial plan|hermite] [--seed N] [--precision 32|64] [--no-figures] [--gif]``
+
+Writes ``DIR/result.json`` (the planner's vehicle schema for the whole flown path
+of each vehicle, plus ``events``), ``DIR/paths.png`` (paths, obstacles, detection
+points) and ``DIR/curvature.png`` (curvature profiles with the bound).
+
+Exit status: 0 when every replan is certified and every flown path clears the
+obstacles, 1 otherwise (the result is still written), 2 on bad input (one line
+on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+__all__ = ["add_avoid_parser", "main", "run_avoid"]
+
+EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _configure(parser):
+    parser.add_argument("scenario", help="scenario file or built-in name "
+                        "(e.g. avoid-table-6-1)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--method", choices=("curvature", "thesis", "gradient"),
+                        default="gradient", help="replanning method (default gradient)")
+    parser.add_argument("--initial", choices=("plan", "hermite"), default="plan",
+                        help="initial paths: phjax plan (default) or the thesis' "
+                        "chapter-2 Hermite interpolants (no compile)")
+    parser.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
+    parser.add_argument("--precision", choices=("32", "64"), default="64")
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--gif", action="store_true", help="also write flight.gif")
+    parser.set_defaults(func=run_avoid)
+    return parser
+
+
+def add_avoid_parser(subparsers):
+    """Add the ``avoid`` sub-command to an ``argparse`` sub-parser collection."""
+    p = subparsers.add_parser(
+        "avoid",
+        help="fly a scenario with pop-up obstacles and replan around them",
+        description="Fly a scenario with pop-up obstacles, replan around them; "
+        "write DIR/result.json and figures. Exit 0 feasible, 1 infeasible, 2 bad "
+        "input.",
+    )
+    return _configure(p)
+
+
+def _error(msg) -> int:
+    print(f"phjax avoid: error: {' '.join(str(msg).splitlines())}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _num(x):
+    x = float(x)
+    return x if x == x and abs(x) != float("inf") else None
+
+
+def result_dict(scenario, res, method) -> dict:
+    """``result.json``: planner vehicle schema for the flown paths plus events."""
+    import numpy as np
+
+    from .. import bending_energy, classify_shape, max_curvature, max_torsion
+    from ..geometry import SHAPE_NAMES
+    from ..planning._costs import joint_curvature_jumps
+
+    vehicles = []
+    for name, path, clr in zip(res.names, res.flown, res.min_clearance):
+        cp = np.asarray(path.control_points)
+        kmax = float(np.max(np.asarray(max_curvature(path))))
+        tmax = float(np.max(np.asarray(max_torsion(path)))) if path.dim == 3 else 0.0
+        jump = joint_curvature_jumps(
+            type(path)(path.control_points[None], path.preimage[None]),
+            np.ones((1, cp.shape[0]), bool),
+        )
+        shape = None
+        if path.dim == 2 and cp.shape[0] == 1:
+            shape = SHAPE_NAMES[int(classify_shape(path).kind[0])]
+        vehicles.append({
+            "name": name,
+            "segments": [{"control_points": c.tolist()} for c in cp],
+            "length": _num(np.sum(np.asarray(__import__("phjax").arc_length(path)))),
+            "bending_energy": _num(np.sum(np.asarray(bending_energy(path)))),
+            "max_curvature": _num(kmax),
+            "max_torsion": _num(tmax),
+            "min_clearance": _num(clr),
+            "shape": shape,
+            "curvature_jump": _num(np.max(np.linalg.norm(np.asarray(jump), axis=-1),
+                                          initial=0.0)),
+        })
+    events = []
+    for e in res.events:
+        events.append({k: (_num(v) if isinstance(v, float) else v)
+                       for k, v in e.items()})
+    return {
+        "scenario": scenario.name,
+        "dimension": scenario.dimension,
+        "method": method,
+        "feasible": bool(res.feasible),
+        "vehicles": vehicles,
+        "events": events,
+        "arrival_times_s": [float(x) for x in res.arrival_times],
+        "arrival_spread_s": float(res.arrival_spread),
+        "joins": [
+            {"vehicle": j[0], "position_gap": j[1], "tangent_gap": j[2],
+             "curvature_gap": j[3]} for j in res.joins
+        ],
+    }
+
+
+def run_avoid(args) -> int:
+    """Run ``phjax avoid`` for parsed ``args``; returns the exit status."""
+    import jax
+
+    if args.precision == "64":
+        jax.config.update("jax_enable_x64", True)
+    from ..planning import ScenarioError, load_scenario, parse_cameras
+    from ._simulate import parse_popups
+
+    try:
+        scenario = load_scenario(args.scenario)
+        parse_popups(scenario.sections.get("popups"), scenario.dimension,
+                     source=str(args.scenario))
+        parse_cameras(scenario.sections.get("cameras"), source=str(args.scenario))
+    except ScenarioError as e:
+        return _error(str(e))
+    out = os.fspath(args.out)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        return _error(f"{out}: cannot create the output folder: {e.strerror or e}")
+    if not os.access(out, os.W_OK):
+        return _error(f"{out}: the output folder is not writable")
+    from ._simulate import simulate_flight
+
+    initial = "hermite" if args.initial == "hermite" else None
+    res = simulate_flight(scenario, method=args.method, initial=initial, seed=args.seed)
+    d = result_dict(scenario, res, args.method)
+    path = os.path.join(out, "result.json")
+    tmp = path + ".tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(d, f, indent=2, allow_nan=False)
+        f.write("\n")
+    os.replace(tmp, path)
+    if not args.no_figures:
+        try:
+            from ._plots import save_figures
+
+            save_figures(scenario, res, out, gif=args.gif)
+        except Exception as e:  # a figure must never hide the written result
+            msg = " ".join(f"{type(e).__name__}: {e}".splitlines())
+            print(f"phjax avoid: warning: figures not written: {msg}", file=sys.stderr)
+    status = "FEASIBLE" if res.feasible else "INFEASIBLE"
+    print(f"{scenario.name}: {status} ({args.method}, {len(res.replans)} replans)")
+    for v in d["vehicles"]:
+        print(f"  {v['name']}: length {v['length']:.4f} m, energy "
+              f"{v['bending_energy']:.4f}, max|kappa| {v['max_curvature']:.4f}, "
+              f"clearance {v['min_clearance']}")
+    for e in d["events"]:
+        c = e.get("clearance")
+        extra = f", clearance {c:.4f} m" if isinstance(c, float) else ""
+        print(f"  t={e['time_s']:.2f} s {e['vehicle']} {e['kind']} "
+              f"obstacle {e['obstacle']}{extra}")
+    print(f"  wrote {path}")
+    return EXIT_FEASIBLE if res.feasible else EXIT_INFEASIBLE
+
+
+def main(argv=None) -> int:
+    """``phjax avoid`` stand-alone (argv without the ``avoid`` word)."""
+    parser = _configure(argparse.ArgumentParser(prog="phjax avoid"))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
