@@ -155,8 +155,10 @@ def _describe(points, viewer, mask) -> ObstacleDescription:
     ang = jnp.arctan2(
         ref[0] * rel[:, 1] - ref[1] * rel[:, 0], ref[0] * rel[:, 0] + ref[1] * rel[:, 1]
     )
-    i1 = jnp.argmin(jnp.where(mask, ang, jnp.inf))
-    i2 = jnp.argmax(jnp.where(mask, ang, -jnp.inf))
+    # p1 the leftmost point as seen from the viewer (largest bearing), p2 the
+    # rightmost: for a viewer looking along +y, x1 < x2 as in eqs 6.2-6.5
+    i1 = jnp.argmax(jnp.where(mask, ang, -jnp.inf))
+    i2 = jnp.argmin(jnp.where(mask, ang, jnp.inf))
     p1, p2 = points[i1], points[i2]
     e = p2[:2] - p1[:2]
     w = safe_norm(e)

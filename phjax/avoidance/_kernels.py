@@ -544,18 +544,13 @@ def _constraint_fns(case, cfg, branch):
     kmax = case.max_curvature * (1.0 - cfg.curvature_slack)
     allseg = jnp.ones((1, K), bool)
 
-    def chain(x):
-        return _chain_from_x(x, case, branch)[0]
-
-    def objective(x):
-        curves = chain(x)
+    def terms(x):
+        """``(objective, inequality, equality)`` from one chain evaluation."""
+        curves = _chain_from_x(x, case, branch)[0]
         _, _, _, dens = sampled_geometry(curves, tg)
         energy = jnp.sum(dens * wg)
         length = jnp.sum(arc_length(curves))
-        return energy * chord + cfg.length_weight * length / chord
-
-    def inequality(x):
-        curves = chain(x)
+        f = energy * chord + cfg.length_weight * length / chord
         pts, kap, tau, _ = sampled_geometry(curves, tc)
         d1 = evaluate(curves, tc, derivative=1)
         sig = safe_norm(d1)
@@ -581,17 +576,23 @@ def _constraint_fns(case, cfg, branch):
             dist = safe_norm(pos[None] - case.others)
             g = jnp.where(case.others_mask[:, None], need[:, None] - dist, -1.0)
             out.append(g.ravel() / scale)
-        return jnp.concatenate(out)
-
-    def equality(x):
-        curves = chain(x)
         k0, _ = end_curvature_vectors(curves)
         jump = joint_curvature_jumps(
             jax.tree_util.tree_map(lambda a: a[None], curves), allseg
         )[0]
-        return jnp.concatenate([(k0[0] - case.start_curvature), jump.ravel()]) * chord
+        h = jnp.concatenate([(k0[0] - case.start_curvature), jump.ravel()]) * chord
+        return f, jnp.concatenate(out), h
 
-    return objective, inequality, equality
+    def objective(x):
+        return terms(x)[0]
+
+    def inequality(x):
+        return terms(x)[1]
+
+    def equality(x):
+        return terms(x)[2]
+
+    return objective, inequality, equality, terms
 
 
 def _project_equalities(x, equality, steps=6):
@@ -611,7 +612,7 @@ def _project_equalities(x, equality, steps=6):
     return unravel(jax.lax.fori_loop(0, steps, body, z))
 
 
-def _lm_solve(objective, inequality, equality, x0, cfg):
+def _lm_solve(terms, x0, cfg):
     """Penalty-continuation Levenberg–Marquardt on the residuals
     ``[sqrt(objective), sqrt(ρ) relu(g), sqrt(ρ) h]`` with ``ρ`` growing
     geometrically from ``penalty_start`` to ``penalty_end`` over ``num_steps``;
@@ -620,10 +621,7 @@ def _lm_solve(objective, inequality, equality, x0, cfg):
     dtype = z0.dtype
 
     def resid(z, rho):
-        x = unravel(z)
-        f = objective(x)
-        g = inequality(x)
-        h = equality(x)
+        f, g, h = terms(unravel(z))
         sr = jnp.sqrt(rho)
         return jnp.concatenate(
             [jnp.sqrt(jnp.maximum(f, 0.0))[None], sr * jax.nn.relu(g), sr * h]
@@ -640,7 +638,7 @@ def _lm_solve(objective, inequality, equality, x0, cfg):
             jnp.log(cfg.penalty_start), jnp.log(cfg.penalty_end), cfg.num_steps
         )
     ).astype(dtype)
-    damp = jnp.asarray([0.1, 1.0, 10.0], dtype)
+    damp = jnp.asarray([0.2, 5.0], dtype)
 
     def step(carry, rho):
         z, lam = carry
@@ -674,7 +672,7 @@ def _gradient_kernel(case, cfg: GradientConfig):
 
     def solve_one(x):
         _, branch = _chain_from_x(x, case)
-        obj, ineq, eq = _constraint_fns(case, cfg, branch)
+        obj, ineq, eq, terms = _constraint_fns(case, cfg, branch)
         if cfg.solver == "auglag":
             from ..planning._auglag import minimize_constrained
 
@@ -682,14 +680,13 @@ def _gradient_kernel(case, cfg: GradientConfig):
             res = minimize_constrained(obj, x, inequality=ineq, equality=eq, config=al)
             xs, iters = res.x, res.iterations
         elif cfg.solver == "lm":
-            xs, iters = _lm_solve(obj, ineq, eq, x, cfg)
+            xs, iters = _lm_solve(terms, x, cfg)
         else:
             raise ValueError(f"`solver` must be 'lm' or 'auglag', got {cfg.solver!r}")
         xs = _project_equalities(xs, eq)
         curves, _ = _chain_from_x(xs, case, branch)
-        viol = jnp.max(jax.nn.relu(ineq(xs)))
-        score = obj(xs)
-        return curves, viol, score, iters
+        f, g, _ = terms(xs)
+        return curves, jnp.max(jax.nn.relu(g)), f, iters
 
     curves, viol, score, iters = jax.vmap(solve_one)(x0)
     viol = jnp.where(valid & jnp.isfinite(viol), viol, jnp.inf)
@@ -699,52 +696,68 @@ def _gradient_kernel(case, cfg: GradientConfig):
     top = min(cfg.top, rank_key.shape[0])
     order = jnp.argsort(rank_key)[:top]
     picked = jax.tree_util.tree_map(lambda a: a[order], curves)
-    margins, _, _ = jax.vmap(
-        lambda c: certify_chain(c, jnp.ones((K,), bool), case, cfg.certify_samples)
-    )(picked)
-    ok = jax.vmap(lambda m: _feasible(m)[0])(margins) & jnp.isfinite(rank_key[order])
-    cviol = jnp.sum(jax.nn.relu(-jnp.where(jnp.isfinite(margins), margins, -1e9)), -1)
-    best = jnp.where(
-        jnp.any(ok), jnp.argmax(ok), jnp.argmin(cviol)
-    )  # order is by objective already
-    chain = jax.tree_util.tree_map(lambda a: a[best], picked)
     return (
-        chain,
-        jnp.ones((K,), bool),
+        picked,
+        jnp.ones((top, K), bool),
         jnp.sum(iters).astype(jnp.int32),
-        codes[order[best]],
-        jnp.sum(ok).astype(jnp.int32),
+        codes[order],
+        jnp.isfinite(rank_key[order]),
     )
 
 
-def replan_kernel(case, cfg: GradientConfig, method: str):
-    """One replan (unbatched; ``jax.vmap`` over cases, ``jax.jit`` the caller).
-
-    Returns:
-        dict with ``curves`` (PHQuintic ``(K,)``), ``segment_mask`` ``(K,)``,
-        ``margins`` ``(7,)``, ``energy``, ``length``, ``iterations``, ``route``
-        (index into :data:`ROUTE_NAMES`), ``certified_candidates``.
-    """
+def propose(case, cfg: GradientConfig, method: str):
+    """Candidate chains of one method, best first: ``(curves (C, K), masks (C, K),
+    iterations, routes (C,), usable (C,))`` with ``C = cfg.top``."""
     if method == "gradient":
-        chain, segm, iters, route, n_ok = _gradient_kernel(case, cfg)
-    elif method == "thesis":
+        return _gradient_kernel(case, cfg)
+    if method == "thesis":
         chain, segm, iters, route = _thesis_kernel(case)
-        n_ok = jnp.asarray(-1, jnp.int32)
     elif method == "curvature":
         chain, segm, iters, route = _curvature_kernel(case)
-        n_ok = jnp.asarray(-1, jnp.int32)
     else:
         raise ValueError(
             f"`method` must be 'curvature', 'thesis' or 'gradient', got {method!r}"
         )
-    margins, energy, length = certify_chain(chain, segm, case, cfg.certify_samples)
+    c = cfg.top
+    rep = lambda a: jnp.broadcast_to(a, (c,) + a.shape)  # noqa: E731
+    return (
+        jax.tree_util.tree_map(rep, chain),
+        rep(segm),
+        jnp.asarray(iters, jnp.int32),
+        jnp.full((c,), route, jnp.int32),
+        jnp.arange(c) < 1,
+    )
+
+
+def certify_candidates(curves, masks, usable, case, num_samples: int = 2000):
+    """Certify candidates ``(C, K)`` and pick the first feasible one (else the
+    least violating): dict of the chosen chain, its margins and the count of
+    certified candidates."""
+    margins, energy, length = jax.vmap(
+        lambda c, m: certify_chain(c, m, case, num_samples)
+    )(curves, masks)
+    ok = jax.vmap(lambda m: _feasible(m)[0])(margins) & usable
+    cviol = jnp.sum(jax.nn.relu(-jnp.where(jnp.isfinite(margins), margins, -1e9)), -1)
+    cviol = jnp.where(usable, cviol, jnp.inf)
+    best = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(cviol))
+    take = lambda a: a[best]  # noqa: E731
     return {
-        "curves": chain,
-        "segment_mask": segm,
-        "margins": margins,
-        "energy": energy,
-        "length": length,
-        "iterations": jnp.asarray(iters, jnp.int32),
-        "route": jnp.asarray(route, jnp.int32),
-        "certified_candidates": n_ok,
+        "curves": jax.tree_util.tree_map(take, curves),
+        "segment_mask": masks[best],
+        "margins": margins[best],
+        "energy": energy[best],
+        "length": length[best],
+        "best": best.astype(jnp.int32),
+        "certified_candidates": jnp.sum(ok).astype(jnp.int32),
     }
+
+
+def replan_kernel(case, cfg: GradientConfig, method: str):
+    """One replan (unbatched; ``jax.vmap`` over cases, ``jax.jit`` the caller):
+    :func:`propose` then :func:`certify_candidates`, plus ``iterations`` and
+    ``route`` (index into :data:`ROUTE_NAMES`)."""
+    curves, masks, iters, routes, usable = propose(case, cfg, method)
+    out = certify_candidates(curves, masks, usable, case, cfg.certify_samples)
+    out["iterations"] = iters
+    out["route"] = routes[out["best"]]
+    return out

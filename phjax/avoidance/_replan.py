@@ -14,7 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._numerics import safe_norm
-from ._kernels import MARGIN_NAMES, ROUTE_NAMES, GradientConfig, replan_kernel
+from ._kernels import (
+    MARGIN_NAMES,
+    ROUTE_NAMES,
+    GradientConfig,
+    certify_candidates,
+    propose,
+)
 from ._problem import AvoidanceLimits, FlightState, replan_case
 
 __all__ = ["METHODS", "ReplanResult", "avoidance_cost", "replan_avoidance"]
@@ -90,9 +96,18 @@ class ReplanResult:
         }
 
 
-@functools.partial(jax.jit, static_argnames=("method",))
+_propose_jit = jax.jit(propose, static_argnames=("method",))
+_certify_jit = jax.jit(certify_candidates, static_argnames=("num_samples",))
+
+
 def _replan_jit(case, cfg, method):
-    return replan_kernel(case, cfg, method)
+    """Two compiles: the method's proposals, and the certificate shared by all."""
+    curves, masks, iters, routes, usable = _propose_jit(case, cfg, method)
+    out = _certify_jit(curves, masks, usable, case, num_samples=cfg.certify_samples)
+    out = dict(out)
+    out["iterations"] = iters
+    out["route"] = routes[out["best"]]
+    return out
 
 
 def _goal_blocked(case_np, obstacles, limits):

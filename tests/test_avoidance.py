@@ -1,0 +1,240 @@
+"""Pop-up avoidance (thesis chapter 6): description, replans, simulation, CLI.
+
+Oracles are independent NumPy: dense Bézier evaluation from the control points
+(``tests/helpers.bezier_derivs``), exact box distances, generic curvature
+formulas. The gradient replan compiles once (module fixtures share it).
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from phjax import Obstacle, Pose, builtin_scenario
+from phjax.avoidance import (
+    AvoidanceLimits,
+    FlightState,
+    avoidance_cost,
+    describe_obstacle,
+    parse_popups,
+    replan_avoidance,
+    simulate_flight,
+    split_segment,
+)
+from phjax.planning import ScenarioError, parse_cameras
+
+from helpers import bezier_derivs
+
+pytestmark = pytest.mark.xdist_group("avoidance")
+
+BOX = Obstacle("box", min=(10.0, 17.0), max=(20.0, 27.0))
+START = Pose.from_heading((14.0, 6.0), 60.0)
+GOAL = Pose.from_heading((17.0, 40.0), 60.0)
+LIMITS = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+
+
+def dense_check(res, obstacles, limits, start_curvature=0.0, n=4000):
+    """Independent dense check of a replanned chain: clearance, |κ|, G² joins."""
+    cp = np.asarray(res.curves.control_points)[res.segment_mask]
+    t = np.linspace(0.0, 1.0, n)
+    worst_clear, worst_k, ends = np.inf, 0.0, []
+    for c in cp:
+        p = bezier_derivs(c, t, 0)
+        d1, d2 = bezier_derivs(c, t, 1), bezier_derivs(c, t, 2)
+        k = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.linalg.norm(d1, axis=1) ** 3
+        worst_k = max(worst_k, float(np.max(np.abs(k))))
+        ends.append((k[0], k[-1]))
+        for ob in obstacles:
+            lo, hi = np.asarray(ob.min), np.asarray(ob.max)
+            dist = np.linalg.norm(np.maximum(np.maximum(lo - p, p - hi), 0.0), axis=1)
+            worst_clear = min(worst_clear, float(dist.min()))
+    assert worst_clear >= limits.safety_radius - 1e-9
+    assert worst_k <= limits.max_curvature * (1 + 1e-9)
+    assert abs(ends[0][0] - start_curvature) <= 1e-6 * limits.max_curvature
+    for (_, k_end), (k_start, _) in zip(ends[:-1], ends[1:]):
+        assert abs(k_end - k_start) <= 1e-6 * limits.max_curvature
+    np.testing.assert_allclose(cp[0][0], START.position, atol=1e-9)
+    np.testing.assert_allclose(cp[-1][-1], GOAL.position, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def gradient_result():
+    return replan_avoidance(START, GOAL, [BOX], LIMITS)
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return simulate_flight(builtin_scenario("avoid-table-6-1"), initial="hermite")
+
+
+def test_table_6_1_gradient_beats_thesis_and_passes_dense_check(gradient_result):
+    r = gradient_result
+    assert r.feasible, r.reason
+    assert r.length < 28.9012 + 10.3651  # thesis C1 + C2 (Table 6.1)
+    assert r.energy < 0.3602 + 0.1619
+    dense_check(r, [BOX], LIMITS)
+
+
+def test_baselines_report_honestly():
+    # each reported-feasible path passes the dense oracle; the thesis' curvature
+    # manipulation violates the curvature bound on this case (Table 6.1 row 1)
+    for method in ("thesis", "curvature"):
+        r = replan_avoidance(START, GOAL, [BOX], LIMITS, method=method)
+        assert r.method == method and np.isfinite(r.length)
+        if r.feasible:
+            dense_check(r, [BOX], LIMITS)
+        if method == "curvature":
+            assert not r.feasible and r.margins["curvature"] < 0
+
+
+def test_start_curvature_is_matched_g2():
+    kappa0 = np.array([0.05])
+    r = replan_avoidance(FlightState(np.asarray(START.position), np.asarray(
+        START.direction), kappa0), GOAL, [BOX], LIMITS)
+    if r.feasible:
+        dense_check(r, [BOX], LIMITS, start_curvature=0.05)
+    else:  # then the certificate must say why
+        assert r.reason
+
+
+def test_goal_covered_is_infeasible_with_reason():
+    cover = Obstacle("box", min=(15.0, 38.0), max=(19.0, 42.0))
+    r = replan_avoidance(START, GOAL, [BOX, cover], LIMITS)
+    assert not r.feasible
+    assert "goal" in r.reason and "obstacles[1]" in r.reason
+
+
+def test_describe_obstacle_square_eqs_6_2_to_6_8():
+    d = describe_obstacle(jnp.array([[10.0, 17.0], [20.0, 17.0]]), jnp.array([14.0, 6.0]))
+    np.testing.assert_allclose(d.corners, [[10, 17], [20, 17], [20, 27], [10, 27]],
+                               atol=1e-12)
+    np.testing.assert_allclose(d.center, [15.0, 22.0], atol=1e-12)
+    np.testing.assert_allclose(d.radius, np.hypot(10, 10) / 2, rtol=1e-12)
+    np.testing.assert_allclose(d.outer_radius(1.0), np.hypot(10, 10) / 2 + 1)
+    # any viewing direction: the square lies behind the face, away from the viewer
+    d2 = describe_obstacle(jnp.array([[0.0, 0.0], [0.0, 4.0]]), jnp.array([5.0, 2.0]))
+    np.testing.assert_allclose(d2.lo, [-4.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(d2.hi, [0.0, 4.0], atol=1e-12)
+
+
+def test_avoidance_cost_gradient_matches_finite_differences():
+    def cost(w):
+        return avoidance_cost(w, START, GOAL, [BOX], LIMITS)
+
+    w = jnp.array([[22.5, 22.0, 0.0, 18.0]])
+    g = np.asarray(jax.jit(jax.grad(cost))(w))
+    assert np.all(np.isfinite(g))
+    f = jax.jit(cost)
+    eps = 1e-6
+    fd = np.zeros_like(g)
+    for i in range(w.shape[1]):
+        e = np.zeros(w.shape)
+        e[0, i] = eps
+        fd[0, i] = (float(f(w + e)) - float(f(w - e))) / (2 * eps)
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_split_segment_is_exact():
+    r = replan_avoidance(START, GOAL, [], LIMITS, method="curvature")
+    from phjax import evaluate
+
+    seg = jax.tree_util.tree_map(lambda a: a[0], r.curves)
+    left, right = split_segment(seg, 0.3)
+    u = jnp.linspace(0, 1, 7)
+    np.testing.assert_allclose(evaluate(left, u), evaluate(seg, 0.3 * u), atol=1e-10)
+    np.testing.assert_allclose(
+        evaluate(right, u), evaluate(seg, 0.3 + 0.7 * u), atol=1e-10
+    )
+    # the preimage is consistent: hodograph of the piece = scaled hodograph
+    np.testing.assert_allclose(
+        evaluate(left, u, derivative=1), 0.3 * evaluate(seg, 0.3 * u, derivative=1),
+        atol=1e-10,
+    )
+
+
+def test_flight_replans_are_g2_continuous_and_clear(flight):
+    assert flight.replans and flight.feasible
+    for _, dp, du, dk in flight.joins:
+        assert dp < 1e-9 and du < 1e-9 and dk < 1e-6 * LIMITS.max_curvature
+    # the whole flown path is continuous in position, tangent and curvature
+    cp = np.asarray(flight.flown[0].control_points)
+    for a, b in zip(cp[:-1], cp[1:]):
+        np.testing.assert_allclose(a[-1], b[0], atol=1e-9)
+        ta, tb = bezier_derivs(a, np.array([1.0]), 1)[0], bezier_derivs(b, np.array(
+            [0.0]), 1)[0]
+        np.testing.assert_allclose(ta / np.linalg.norm(ta), tb / np.linalg.norm(tb),
+                                   atol=1e-9)
+    assert flight.min_clearance[0] >= 1.0
+    kinds = [e["kind"] for e in flight.events]
+    assert kinds[0] == "detected" and "replanned" in kinds and kinds[-1] == "cleared"
+
+
+def test_popup_outside_every_view_is_never_detected():
+    sc = builtin_scenario("avoid-table-6-1")
+    behind = dict(kind="box", min=[10.0, -20.0], max=[18.0, -12.0])
+    sc2 = type(sc)(sc.name, sc.dimension, sc.vehicles, sc.obstacles, sc.options,
+                   {**sc.sections, "popups": [behind]})
+    res = simulate_flight(sc2, initial="hermite")
+    assert not any(e["kind"] == "detected" for e in res.events)
+    assert not res.replans
+
+
+@pytest.mark.parametrize(
+    "entry, match",
+    [
+        ({"kind": "box", "min": [0, 0], "max": [1, 1], "appears_at_s": -1},
+         r"popups\[0\]\.appears_at_s: must be >= 0"),
+        ({"kind": "box", "min": [0, 0], "max": [1, 1], "appears_at_s": "soon"},
+         r"popups\[0\]\.appears_at_s: expected a number"),
+        ({"kind": "circle", "center": [0, 0]}, r"popups\[0\]\.radius: missing"),
+        ({"kind": "sphere", "center": [0, 0], "radius": 1},
+         r"popups\[0\]\.kind: 'sphere' is not a 2D obstacle"),
+        ({"kind": "box", "min": [0, 0], "max": [1, 1], "height": 3},
+         r"popups\[0\]\.height: unknown key"),
+        ({"kind": "box", "min": [0, 0], "max": [0, 1]}, r"popups\[0\]\.max\[0\]"),
+    ],
+)
+def test_bad_popups_get_one_line_messages(entry, match):
+    with pytest.raises(ScenarioError, match=match) as e:
+        parse_popups([entry], 2, source="s.toml")
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "entry, match",
+    [
+        ({"fov_deg": 200}, r"cameras\.fov_deg: must lie in \(0, 180\)"),
+        ({"range_m": -1}, r"cameras\.range_m: must be positive"),
+        ({"frame": "body"}, r"cameras\.frame: expected 'rmf' or 'frenet'"),
+        ({"zoom": 2}, r"cameras\.zoom: unknown key"),
+        ({"interval_s": "fast"}, r"cameras\.interval_s: expected a number"),
+    ],
+)
+def test_bad_cameras_get_one_line_messages(entry, match):
+    with pytest.raises(ScenarioError, match=match):
+        parse_cameras(entry, source="s.toml")
+
+
+def test_cli_writes_result_and_exit_codes(tmp_path, flight, capsys):
+    from phjax.cli import main
+
+    rc = main(["avoid", "avoid-table-6-1", "--out", str(tmp_path), "--initial",
+               "hermite", "--no-figures"])
+    assert rc == 0
+    d = json.loads((tmp_path / "result.json").read_text())
+    v = d["vehicles"][0]
+    assert v["length"] < 39.27 and v["bending_energy"] < 0.522
+    assert {e["kind"] for e in d["events"]} >= {"detected", "replanned", "cleared"}
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        (builtin_scenario("avoid-table-6-1").to_toml())
+        .replace("appears_at_s = 0.0", "appears_at_s = -2.0")
+    )
+    capsys.readouterr()
+    assert main(["avoid", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "popups[0].appears_at_s" in err and "\n" not in err
