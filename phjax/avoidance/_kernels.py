@@ -519,7 +519,18 @@ def _x0(case, point, direction):
         "lg": clip(jnp.stack([m0, m2])),
     }
     if case.dim == 3:
+        # free angles of the minimum-energy interpolants of the initial chain
+        # (planar data then give planar, torsion-free segments)
+        from ..geometry._select import min_energy_angles
+        from ..planning._chain import segment_endpoints
+
         x["free"] = jnp.zeros((K, 2), dtype)
+        params = ChainParams(x["lg"], case.start + chord * x["pos"], x["ang"],
+                             x["logm"], x["free"])
+        ends = segment_endpoints(params, case.start, case.start_direction, case.goal,
+                                 case.goal_direction, jnp.asarray(K))
+        a1, a2 = min_energy_angles(*(jax.lax.stop_gradient(e) for e in ends))
+        x["free"] = jnp.stack([a1, a2], -1)
     return x
 
 
@@ -562,7 +573,9 @@ def _constraint_fns(case, cfg, branch):
         ]
         if case.dim == 3:
             tmax = case.max_torsion * (1.0 - cfg.curvature_slack)
-            out.append((jnp.abs(tau) / tmax - 1.0).ravel())
+            # robust (bounded growth) form: torsion is huge near inflections
+            xt = jax.nn.relu(jnp.abs(tau) / tmax - 1.0)
+            out.append((xt / (1.0 + xt)).ravel())
             u = safe_div(d1, sig[..., None])
             out.append((jnp.abs(u[..., 2]) - 0.98 * case.sin_climb).ravel())
         if case.others.shape[0]:

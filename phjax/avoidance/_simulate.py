@@ -351,6 +351,10 @@ def simulate_flight(
         times = np.arange(t_first, t_end, dt) if popups else np.zeros(0)
         if times.size == 0:
             break
+        # pad to a power-of-two bucket (repeat the last time): no recompiles
+        n_t = times.size
+        bucket = 1 << max(4, (n_t - 1).bit_length())
+        times = np.concatenate([times, np.full(bucket - n_t, times[-1])])
         seen = np.zeros((len(times), n, len(popups)), bool)
         vis_all = {}
         for i in range(n):
@@ -373,7 +377,7 @@ def simulate_flight(
                 else:
                     seen[:, i, j] = vis.sum(-1) >= 2
                 vis_all[i, j] = (vis, c, R)
-        hit = np.flatnonzero(seen.any(axis=(1, 2)))
+        hit = np.flatnonzero(seen[:n_t].any(axis=(1, 2)))
         if hit.size == 0:
             break
         k = int(hit[0])

@@ -1,0 +1,235 @@
+"""Thesis chapter 6 (Table 6.1, figs 6.30–6.39): pop-up obstacle avoidance.
+
+(a) Table 6.1: initial pose (14, 6, 60°), final pose (17, 40, 60°), square
+    obstacle (10, 17)-(20, 27), κmax = 1/3, safety radius 1 m. The vehicle replans
+    from the initial pose with the curvature of its initial path there (the
+    thesis' chapter-2 interpolant, fig 6.30), by the three methods: curvature
+    manipulation (figs 6.31–6.32), the thesis' intermediate pose (figs 6.33–6.36)
+    and the gradient-tuned intermediate pose; beside the thesis' numbers.
+(b) Seeded random pop-up cases in 2D and 3D: success rate (certified, and
+    "G¹" = all but the two curvature-continuity margins), median length and energy
+    per method.
+
+Outputs (git-ignored): ``experiments/out/ch6/results.json``, ``paths.png``,
+``curvature.png``.
+
+    python experiments/ch6_avoidance.py [--quick] [--outdir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+import numpy as np
+
+OUT = pathlib.Path(__file__).resolve().parent / "out" / "ch6"
+METHODS = ("curvature", "thesis", "gradient")
+THESIS = {  # Table 6.1
+    "curvature": {"length": 56.087, "energy": 9.5938, "iterations": "many",
+                  "curvature_limits": "violates"},
+    "thesis": {"length": 28.9012 + 10.3651, "energy": 0.3602 + 0.1619,
+               "iterations": "few", "curvature_limits": "obeys",
+               "C1": [28.9012, 0.3602], "C2": [10.3651, 0.1619]},
+}
+
+
+def _table_case():
+    import jax.numpy as jnp
+
+    from phjax import Obstacle, Pose
+    from phjax.avoidance import AvoidanceLimits, FlightState
+    from phjax.planning._costs import end_curvature_vectors
+    from phjax.planning._scenario import Scenario, Vehicle
+
+    start = Pose.from_heading((14.0, 6.0), 60.0)
+    goal = Pose.from_heading((17.0, 40.0), 60.0)
+    box = Obstacle("box", min=(10.0, 17.0), max=(20.0, 27.0))
+    lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+    from phjax.avoidance import hermite_plan
+
+    sc = Scenario("t61", 2, (Vehicle("UAV1", start, goal, 1 / 3, np.inf, 1.0, 2.0),))
+    curves, _ = hermite_plan(sc)
+    k0 = np.asarray(end_curvature_vectors(curves)[0][0, 0])
+    state = FlightState(np.asarray(start.position), np.asarray(start.direction), k0)
+    del jnp
+    return state, goal, box, lim, curves
+
+
+def _row(r):
+    return {
+        "length": r.length,
+        "energy": r.energy,
+        "segment_length": r.segment_length.tolist(),
+        "segment_energy": r.segment_energy.tolist(),
+        "iterations": r.iterations,
+        "max_curvature": r.max_curvature,
+        "obeys_curvature_bound": r.margins["curvature"] >= 0,
+        "clearance": r.margins["clearance"] + 1.0,
+        "feasible": r.feasible,
+        "feasible_g1": r.feasible_g1,
+        "route": r.route,
+        "solve_time_s": r.solve_time_s,
+        "control_points": np.asarray(r.curves.control_points)[r.segment_mask].tolist(),
+    }
+
+
+def _random_cases(dim, n, seed):
+    from phjax import Obstacle, Pose
+    from phjax.avoidance import AvoidanceLimits
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        h0, h1 = rng.uniform(-35, 35, 2)
+        dist = rng.uniform(32, 45)
+        bend = rng.uniform(-15, 15)
+        gx, gy = dist * np.cos(np.radians(bend)), dist * np.sin(np.radians(bend))
+        mid = np.array([gx, gy]) * rng.uniform(0.4, 0.6)
+        mid = mid + rng.uniform(-3, 3, 2)
+        half = rng.uniform(2.0, 5.0, 2)
+        if dim == 2:
+            s = Pose.from_heading((0.0, 0.0), h0)
+            g = Pose.from_heading((gx, gy), h1)
+            box = Obstacle("box", min=tuple(mid - half), max=tuple(mid + half))
+            lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+        else:
+            z = 10.0
+            s = Pose.from_heading((0.0, 0.0, z), h0, 0.0)
+            g = Pose.from_heading((gx, gy, z + rng.uniform(-3, 3)), h1, 0.0)
+            hz = rng.uniform(2.0, 5.0)
+            zc = z + rng.uniform(-2, 2)
+            box = Obstacle("box", min=(*(mid - half), zc - hz),
+                           max=(*(mid + half), zc + hz))
+            lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0,
+                                  max_torsion=1.0, max_climb_deg=30.0)
+        out.append((s, g, box, lim))
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    """Table 6.1 by the three methods and the random batches."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from phjax.avoidance import replan_avoidance
+
+    state, goal, box, lim, initial = _table_case()
+    table = {m: _row(replan_avoidance(state, goal, [box], lim, method=m))
+             for m in METHODS}
+    batches = {}
+    n = 3 if quick else 40
+    for dim in (2, 3):
+        cases = _random_cases(dim, n, seed=dim)
+        rows = {m: [] for m in METHODS}
+        for s, g, b, lm in cases:
+            for m in METHODS:
+                r = replan_avoidance(s, g, [b], lm, method=m)
+                rows[m].append((r.feasible, r.feasible_g1, r.length, r.energy))
+        summ = {}
+        for m in METHODS:
+            a = np.array(rows[m], dtype=float)
+            ok = a[:, 0] > 0
+            summ[m] = {
+                "success_rate": float(ok.mean()),
+                "success_rate_g1": float((a[:, 1] > 0).mean()),
+                "median_length": float(np.median(a[ok, 2])) if ok.any() else None,
+                "median_energy": float(np.median(a[ok, 3])) if ok.any() else None,
+            }
+        g_ok = np.array([r[0] for r in rows["gradient"]])
+        t_ok = np.array([r[1] for r in rows["thesis"]])
+        summ["gradient_where_thesis_g1"] = bool(np.all(g_ok[t_ok])) if t_ok.any() else None
+        both = g_ok & t_ok
+        if both.any():
+            e_g = np.array([r[3] for r in rows["gradient"]])[both]
+            e_t = np.array([r[3] for r in rows["thesis"]])[both]
+            summ["median_energy_both"] = {"gradient": float(np.median(e_g)),
+                                          "thesis": float(np.median(e_t))}
+        summ["cases"] = n
+        batches[f"{dim}d"] = summ
+    return {"table_6_1": table, "thesis_table_6_1": THESIS, "random": batches,
+            "initial_control_points": np.asarray(initial.control_points)[0].tolist()}
+
+
+def _bezier(cp, t):
+    from math import comb
+
+    cp = np.asarray(cp)
+    n = cp.shape[0] - 1
+    b = np.stack([comb(n, k) * (1 - t) ** (n - k) * t**k for k in range(n + 1)], -1)
+    return b @ cp
+
+
+def plot(results: dict, outdir=OUT) -> list[str]:
+    """Paths (figs 6.30–6.36) and curvature profiles with the bound (6.37–6.39)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.patches as mp
+    import matplotlib.pyplot as plt
+
+    outdir = pathlib.Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    t = np.linspace(0, 1, 300)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.add_patch(mp.Rectangle((10, 17), 10, 10, color="tab:red", alpha=0.4))
+    p = _bezier(results["initial_control_points"], t)
+    ax.plot(p[:, 0], p[:, 1], "k:", label="initial path (fig 6.30)")
+    for m, row in results["table_6_1"].items():
+        pts = np.concatenate([_bezier(c, t) for c in row["control_points"]])
+        ax.plot(pts[:, 0], pts[:, 1], label=f"{m}: {row['length']:.2f} m, "
+                f"E {row['energy']:.3f}")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    f1 = outdir / "paths.png"
+    fig.savefig(f1, dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for m, row in results["table_6_1"].items():
+        ks = []
+        for c in row["control_points"]:
+            c = np.asarray(c)
+            d1 = 5 * np.diff(c, axis=0)
+            d2 = 4 * np.diff(d1, axis=0)
+            r1 = _bezier(d1, t)
+            r2 = _bezier(d2, t)
+            ks.append((r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0])
+                      / np.linalg.norm(r1, axis=1) ** 3)
+        k = np.concatenate(ks)
+        ax.plot(np.linspace(0, len(ks), k.size), k, label=m)
+    ax.axhline(1 / 3, color="r", ls=":")
+    ax.axhline(-1 / 3, color="r", ls=":")
+    ax.set_ylim(-1.5, 1.5)
+    ax.set_xlabel("segment + parameter")
+    ax.set_ylabel("signed curvature [1/m]")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    f2 = outdir / "curvature.png"
+    fig.savefig(f2, dpi=110)
+    plt.close(fig)
+    return [str(f1), str(f2)]
+
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--outdir", default=str(OUT))
+    args = ap.parse_args(argv)
+    res = run(quick=args.quick)
+    out = pathlib.Path(args.outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(res, indent=2, default=float))
+    plot(res, out)
+    for m, row in res["table_6_1"].items():
+        print(f"{m:9s} L {row['length']:.4f} E {row['energy']:.4f} it "
+              f"{row['iterations']} kmax {row['max_curvature']:.4f} clear "
+              f"{row['clearance']:.4f} feasible {row['feasible']} "
+              f"(G1 {row['feasible_g1']})")
+    print(json.dumps(res["random"], indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
