@@ -52,9 +52,14 @@ def run(quick: bool = False, reps: int = 40, batch: int = 1000) -> dict:
             "min_ms": 1e3 * float(np.min(ts)),
             "certified": ok / reps,
         }
+    if quick:  # smoke run: the batched compile is skipped
+        out["batch"] = None
+        return out
     cases = [replan_case(state(), goal, [box], lim) for _ in range(batch)]
     stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cases)
-    cfg = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), GradientConfig())
+    cfg = jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, jnp.float64), GradientConfig()
+    )
     f = jax.jit(jax.vmap(lambda c: replan_kernel(c, cfg, "gradient")))
     t0 = time.perf_counter()
     jax.block_until_ready(f(stacked))

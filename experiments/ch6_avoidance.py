@@ -27,11 +27,20 @@ import numpy as np
 OUT = pathlib.Path(__file__).resolve().parent / "out" / "ch6"
 METHODS = ("curvature", "thesis", "gradient")
 THESIS = {  # Table 6.1
-    "curvature": {"length": 56.087, "energy": 9.5938, "iterations": "many",
-                  "curvature_limits": "violates"},
-    "thesis": {"length": 28.9012 + 10.3651, "energy": 0.3602 + 0.1619,
-               "iterations": "few", "curvature_limits": "obeys",
-               "C1": [28.9012, 0.3602], "C2": [10.3651, 0.1619]},
+    "curvature": {
+        "length": 56.087,
+        "energy": 9.5938,
+        "iterations": "many",
+        "curvature_limits": "violates",
+    },
+    "thesis": {
+        "length": 28.9012 + 10.3651,
+        "energy": 0.3602 + 0.1619,
+        "iterations": "few",
+        "curvature_limits": "obeys",
+        "C1": [28.9012, 0.3602],
+        "C2": [10.3651, 0.1619],
+    },
 }
 
 
@@ -100,10 +109,15 @@ def _random_cases(dim, n, seed):
             g = Pose.from_heading((gx, gy, z + rng.uniform(-3, 3)), h1, 0.0)
             hz = rng.uniform(2.0, 5.0)
             zc = z + rng.uniform(-2, 2)
-            box = Obstacle("box", min=(*(mid - half), zc - hz),
-                           max=(*(mid + half), zc + hz))
-            lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0,
-                                  max_torsion=1.0, max_climb_deg=30.0)
+            box = Obstacle(
+                "box", min=(*(mid - half), zc - hz), max=(*(mid + half), zc + hz)
+            )
+            lim = AvoidanceLimits(
+                max_curvature=1 / 3,
+                safety_radius=1.0,
+                max_torsion=1.0,
+                max_climb_deg=30.0,
+            )
         out.append((s, g, box, lim))
     return out
 
@@ -116,11 +130,12 @@ def run(quick: bool = False) -> dict:
     from phjax.avoidance import replan_avoidance
 
     state, goal, box, lim, initial = _table_case()
-    table = {m: _row(replan_avoidance(state, goal, [box], lim, method=m))
-             for m in METHODS}
+    table = {
+        m: _row(replan_avoidance(state, goal, [box], lim, method=m)) for m in METHODS
+    }
     batches = {}
-    n = 3 if quick else 40
-    for dim in (2, 3):
+    n = 2 if quick else 40
+    for dim in (2,) if quick else (2, 3):  # quick: a 2D smoke run
         cases = _random_cases(dim, n, seed=dim)
         rows = {m: [] for m in METHODS}
         for s, g, b, lm in cases:
@@ -139,17 +154,25 @@ def run(quick: bool = False) -> dict:
             }
         g_ok = np.array([r[0] for r in rows["gradient"]])
         t_ok = np.array([r[1] for r in rows["thesis"]])
-        summ["gradient_where_thesis_g1"] = bool(np.all(g_ok[t_ok])) if t_ok.any() else None
+        summ["gradient_where_thesis_g1"] = (
+            bool(np.all(g_ok[t_ok])) if t_ok.any() else None
+        )
         both = g_ok & t_ok
         if both.any():
             e_g = np.array([r[3] for r in rows["gradient"]])[both]
             e_t = np.array([r[3] for r in rows["thesis"]])[both]
-            summ["median_energy_both"] = {"gradient": float(np.median(e_g)),
-                                          "thesis": float(np.median(e_t))}
+            summ["median_energy_both"] = {
+                "gradient": float(np.median(e_g)),
+                "thesis": float(np.median(e_t)),
+            }
         summ["cases"] = n
         batches[f"{dim}d"] = summ
-    return {"table_6_1": table, "thesis_table_6_1": THESIS, "random": batches,
-            "initial_control_points": np.asarray(initial.control_points)[0].tolist()}
+    return {
+        "table_6_1": table,
+        "thesis_table_6_1": THESIS,
+        "random": batches,
+        "initial_control_points": np.asarray(initial.control_points)[0].tolist(),
+    }
 
 
 def _bezier(cp, t):
@@ -178,8 +201,11 @@ def plot(results: dict, outdir=OUT) -> list[str]:
     ax.plot(p[:, 0], p[:, 1], "k:", label="initial path (fig 6.30)")
     for m, row in results["table_6_1"].items():
         pts = np.concatenate([_bezier(c, t) for c in row["control_points"]])
-        ax.plot(pts[:, 0], pts[:, 1], label=f"{m}: {row['length']:.2f} m, "
-                f"E {row['energy']:.3f}")
+        ax.plot(
+            pts[:, 0],
+            pts[:, 1],
+            label=f"{m}: {row['length']:.2f} m, E {row['energy']:.3f}",
+        )
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
     f1 = outdir / "paths.png"
@@ -194,8 +220,10 @@ def plot(results: dict, outdir=OUT) -> list[str]:
             d2 = 4 * np.diff(d1, axis=0)
             r1 = _bezier(d1, t)
             r2 = _bezier(d2, t)
-            ks.append((r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0])
-                      / np.linalg.norm(r1, axis=1) ** 3)
+            ks.append(
+                (r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0])
+                / np.linalg.norm(r1, axis=1) ** 3
+            )
         k = np.concatenate(ks)
         ax.plot(np.linspace(0, len(ks), k.size), k, label=m)
     ax.axhline(1 / 3, color="r", ls=":")
@@ -211,7 +239,6 @@ def plot(results: dict, outdir=OUT) -> list[str]:
     return [str(f1), str(f2)]
 
 
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
@@ -223,10 +250,12 @@ def main(argv=None) -> int:
     (out / "results.json").write_text(json.dumps(res, indent=2, default=float))
     plot(res, out)
     for m, row in res["table_6_1"].items():
-        print(f"{m:9s} L {row['length']:.4f} E {row['energy']:.4f} it "
-              f"{row['iterations']} kmax {row['max_curvature']:.4f} clear "
-              f"{row['clearance']:.4f} feasible {row['feasible']} "
-              f"(G1 {row['feasible_g1']})")
+        print(
+            f"{m:9s} L {row['length']:.4f} E {row['energy']:.4f} it "
+            f"{row['iterations']} kmax {row['max_curvature']:.4f} clear "
+            f"{row['clearance']:.4f} feasible {row['feasible']} "
+            f"(G1 {row['feasible_g1']})"
+        )
     print(json.dumps(res["random"], indent=1))
     return 0
 

@@ -107,4 +107,13 @@ from .planning import sample_dubins as sample_dubins
 from .planning import save_result as save_result
 from .planning import stack_problems as stack_problems
 
+# -- pop-up avoidance (thesis chapter 6) --
+from .avoidance import AvoidanceLimits as AvoidanceLimits
+from .avoidance import FlightState as FlightState
+from .avoidance import ObstacleDescription as ObstacleDescription
+from .avoidance import avoidance_cost as avoidance_cost
+from .avoidance import describe_obstacle as describe_obstacle
+from .avoidance import replan_avoidance as replan_avoidance
+from .avoidance import simulate_flight as simulate_flight
+
 __version__ = "0.1.0"

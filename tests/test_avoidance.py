@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import bezier_derivs
 
 from phjax import Obstacle, Pose, builtin_scenario
 from phjax.avoidance import (
@@ -26,8 +27,6 @@ from phjax.avoidance import (
     split_segment,
 )
 from phjax.planning import ScenarioError, parse_cameras
-
-from helpers import bezier_derivs
 
 pytestmark = pytest.mark.xdist_group("avoidance")
 
@@ -45,7 +44,9 @@ def dense_check(res, obstacles, limits, start_curvature=0.0, n=4000):
     for c in cp:
         p = bezier_derivs(c, t, 0)
         d1, d2 = bezier_derivs(c, t, 1), bezier_derivs(c, t, 2)
-        k = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.linalg.norm(d1, axis=1) ** 3
+        k = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.linalg.norm(
+            d1, axis=1
+        ) ** 3
         worst_k = max(worst_k, float(np.max(np.abs(k))))
         ends.append((k[0], k[-1]))
         for ob in obstacles:
@@ -55,7 +56,7 @@ def dense_check(res, obstacles, limits, start_curvature=0.0, n=4000):
     assert worst_clear >= limits.safety_radius - 1e-9
     assert worst_k <= limits.max_curvature * (1 + 1e-9)
     assert abs(ends[0][0] - start_curvature) <= 1e-6 * limits.max_curvature
-    for (_, k_end), (k_start, _) in zip(ends[:-1], ends[1:]):
+    for (_, k_end), (k_start, _) in zip(ends[:-1], ends[1:], strict=False):
         assert abs(k_end - k_start) <= 1e-6 * limits.max_curvature
     np.testing.assert_allclose(cp[0][0], START.position, atol=1e-9)
     np.testing.assert_allclose(cp[-1][-1], GOAL.position, atol=1e-9)
@@ -93,8 +94,12 @@ def test_baselines_report_honestly():
 
 def test_start_curvature_is_matched_g2():
     kappa0 = np.array([0.05])
-    r = replan_avoidance(FlightState(np.asarray(START.position), np.asarray(
-        START.direction), kappa0), GOAL, [BOX], LIMITS)
+    r = replan_avoidance(
+        FlightState(np.asarray(START.position), np.asarray(START.direction), kappa0),
+        GOAL,
+        [BOX],
+        LIMITS,
+    )
     if r.feasible:
         dense_check(r, [BOX], LIMITS, start_curvature=0.05)
     else:  # then the certificate must say why
@@ -109,9 +114,12 @@ def test_goal_covered_is_infeasible_with_reason():
 
 
 def test_describe_obstacle_square_eqs_6_2_to_6_8():
-    d = describe_obstacle(jnp.array([[10.0, 17.0], [20.0, 17.0]]), jnp.array([14.0, 6.0]))
-    np.testing.assert_allclose(d.corners, [[10, 17], [20, 17], [20, 27], [10, 27]],
-                               atol=1e-12)
+    d = describe_obstacle(
+        jnp.array([[10.0, 17.0], [20.0, 17.0]]), jnp.array([14.0, 6.0])
+    )
+    np.testing.assert_allclose(
+        d.corners, [[10, 17], [20, 17], [20, 27], [10, 27]], atol=1e-12
+    )
     np.testing.assert_allclose(d.center, [15.0, 22.0], atol=1e-12)
     np.testing.assert_allclose(d.radius, np.hypot(10, 10) / 2, rtol=1e-12)
     np.testing.assert_allclose(d.outer_radius(1.0), np.hypot(10, 10) / 2 + 1)
@@ -151,7 +159,8 @@ def test_split_segment_is_exact():
     )
     # the preimage is consistent: hodograph of the piece = scaled hodograph
     np.testing.assert_allclose(
-        evaluate(left, u, derivative=1), 0.3 * evaluate(seg, 0.3 * u, derivative=1),
+        evaluate(left, u, derivative=1),
+        0.3 * evaluate(seg, 0.3 * u, derivative=1),
         atol=1e-10,
     )
 
@@ -162,12 +171,15 @@ def test_flight_replans_are_g2_continuous_and_clear(flight):
         assert dp < 1e-9 and du < 1e-9 and dk < 1e-6 * LIMITS.max_curvature
     # the whole flown path is continuous in position, tangent and curvature
     cp = np.asarray(flight.flown[0].control_points)
-    for a, b in zip(cp[:-1], cp[1:]):
+    for a, b in zip(cp[:-1], cp[1:], strict=False):
         np.testing.assert_allclose(a[-1], b[0], atol=1e-9)
-        ta, tb = bezier_derivs(a, np.array([1.0]), 1)[0], bezier_derivs(b, np.array(
-            [0.0]), 1)[0]
-        np.testing.assert_allclose(ta / np.linalg.norm(ta), tb / np.linalg.norm(tb),
-                                   atol=1e-9)
+        ta, tb = (
+            bezier_derivs(a, np.array([1.0]), 1)[0],
+            bezier_derivs(b, np.array([0.0]), 1)[0],
+        )
+        np.testing.assert_allclose(
+            ta / np.linalg.norm(ta), tb / np.linalg.norm(tb), atol=1e-9
+        )
     assert flight.min_clearance[0] >= 1.0
     kinds = [e["kind"] for e in flight.events]
     assert kinds[0] == "detected" and "replanned" in kinds and kinds[-1] == "cleared"
@@ -176,8 +188,14 @@ def test_flight_replans_are_g2_continuous_and_clear(flight):
 def test_popup_outside_every_view_is_never_detected():
     sc = builtin_scenario("avoid-table-6-1")
     behind = dict(kind="box", min=[10.0, -20.0], max=[18.0, -12.0])
-    sc2 = type(sc)(sc.name, sc.dimension, sc.vehicles, sc.obstacles, sc.options,
-                   {**sc.sections, "popups": [behind]})
+    sc2 = type(sc)(
+        sc.name,
+        sc.dimension,
+        sc.vehicles,
+        sc.obstacles,
+        sc.options,
+        {**sc.sections, "popups": [behind]},
+    )
     res = simulate_flight(sc2, initial="hermite")
     assert not any(e["kind"] == "detected" for e in res.events)
     assert not res.replans
@@ -186,15 +204,23 @@ def test_popup_outside_every_view_is_never_detected():
 @pytest.mark.parametrize(
     "entry, match",
     [
-        ({"kind": "box", "min": [0, 0], "max": [1, 1], "appears_at_s": -1},
-         r"popups\[0\]\.appears_at_s: must be >= 0"),
-        ({"kind": "box", "min": [0, 0], "max": [1, 1], "appears_at_s": "soon"},
-         r"popups\[0\]\.appears_at_s: expected a number"),
+        (
+            {"kind": "box", "min": [0, 0], "max": [1, 1], "appears_at_s": -1},
+            r"popups\[0\]\.appears_at_s: must be >= 0",
+        ),
+        (
+            {"kind": "box", "min": [0, 0], "max": [1, 1], "appears_at_s": "soon"},
+            r"popups\[0\]\.appears_at_s: expected a number",
+        ),
         ({"kind": "circle", "center": [0, 0]}, r"popups\[0\]\.radius: missing"),
-        ({"kind": "sphere", "center": [0, 0], "radius": 1},
-         r"popups\[0\]\.kind: 'sphere' is not a 2D obstacle"),
-        ({"kind": "box", "min": [0, 0], "max": [1, 1], "height": 3},
-         r"popups\[0\]\.height: unknown key"),
+        (
+            {"kind": "sphere", "center": [0, 0], "radius": 1},
+            r"popups\[0\]\.kind: 'sphere' is not a 2D obstacle",
+        ),
+        (
+            {"kind": "box", "min": [0, 0], "max": [1, 1], "height": 3},
+            r"popups\[0\]\.height: unknown key",
+        ),
         ({"kind": "box", "min": [0, 0], "max": [0, 1]}, r"popups\[0\]\.max\[0\]"),
     ],
 )
@@ -222,8 +248,17 @@ def test_bad_cameras_get_one_line_messages(entry, match):
 def test_cli_writes_result_and_exit_codes(tmp_path, flight, capsys):
     from phjax.cli import main
 
-    rc = main(["avoid", "avoid-table-6-1", "--out", str(tmp_path), "--initial",
-               "hermite", "--no-figures"])
+    rc = main(
+        [
+            "avoid",
+            "avoid-table-6-1",
+            "--out",
+            str(tmp_path),
+            "--initial",
+            "hermite",
+            "--no-figures",
+        ]
+    )
     assert rc == 0
     d = json.loads((tmp_path / "result.json").read_text())
     v = d["vehicles"][0]
@@ -231,10 +266,28 @@ def test_cli_writes_result_and_exit_codes(tmp_path, flight, capsys):
     assert {e["kind"] for e in d["events"]} >= {"detected", "replanned", "cleared"}
     bad = tmp_path / "bad.toml"
     bad.write_text(
-        (builtin_scenario("avoid-table-6-1").to_toml())
-        .replace("appears_at_s = 0.0", "appears_at_s = -2.0")
+        (builtin_scenario("avoid-table-6-1").to_toml()).replace(
+            "appears_at_s = 0.0", "appears_at_s = -2.0"
+        )
     )
     capsys.readouterr()
     assert main(["avoid", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert "popups[0].appears_at_s" in err and "\n" not in err
+
+
+def test_experiment_and_benchmark_smoke(gradient_result):
+    import importlib.util
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+    mods = {}
+    for name in ("ch6_avoidance", "bench_avoidance"):
+        spec = importlib.util.spec_from_file_location(name, root / f"{name}.py")
+        mods[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mods[name])
+    res = mods["ch6_avoidance"].run(quick=True)
+    assert res["table_6_1"]["gradient"]["feasible"]
+    assert set(res["random"]["2d"]) >= {"curvature", "thesis", "gradient"}
+    b = mods["bench_avoidance"].run(quick=True)
+    assert b["gradient"]["p50_ms"] > 0

@@ -25,14 +25,23 @@ EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def _configure(parser):
-    parser.add_argument("scenario", help="scenario file or built-in name "
-                        "(e.g. avoid-table-6-1)")
+    parser.add_argument(
+        "scenario", help="scenario file or built-in name (e.g. avoid-table-6-1)"
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--method", choices=("curvature", "thesis", "gradient"),
-                        default="gradient", help="replanning method (default gradient)")
-    parser.add_argument("--initial", choices=("plan", "hermite"), default="plan",
-                        help="initial paths: phjax plan (default) or the thesis' "
-                        "chapter-2 Hermite interpolants (no compile)")
+    parser.add_argument(
+        "--method",
+        choices=("curvature", "thesis", "gradient"),
+        default="gradient",
+        help="replanning method (default gradient)",
+    )
+    parser.add_argument(
+        "--initial",
+        choices=("plan", "hermite"),
+        default="plan",
+        help="initial paths: phjax plan (default) or the thesis' "
+        "chapter-2 Hermite interpolants (no compile)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
     parser.add_argument("--precision", choices=("32", "64"), default="64")
     parser.add_argument("--no-figures", action="store_true")
@@ -72,7 +81,7 @@ def result_dict(scenario, res, method) -> dict:
     from ..planning._costs import joint_curvature_jumps
 
     vehicles = []
-    for name, path, clr in zip(res.names, res.flown, res.min_clearance):
+    for name, path, clr in zip(res.names, res.flown, res.min_clearance, strict=False):
         cp = np.asarray(path.control_points)
         kmax = float(np.max(np.asarray(max_curvature(path))))
         tmax = float(np.max(np.asarray(max_torsion(path)))) if path.dim == 3 else 0.0
@@ -83,22 +92,28 @@ def result_dict(scenario, res, method) -> dict:
         shape = None
         if path.dim == 2 and cp.shape[0] == 1:
             shape = SHAPE_NAMES[int(classify_shape(path).kind[0])]
-        vehicles.append({
-            "name": name,
-            "segments": [{"control_points": c.tolist()} for c in cp],
-            "length": _num(np.sum(np.asarray(__import__("phjax").arc_length(path)))),
-            "bending_energy": _num(np.sum(np.asarray(bending_energy(path)))),
-            "max_curvature": _num(kmax),
-            "max_torsion": _num(tmax),
-            "min_clearance": _num(clr),
-            "shape": shape,
-            "curvature_jump": _num(np.max(np.linalg.norm(np.asarray(jump), axis=-1),
-                                          initial=0.0)),
-        })
+        vehicles.append(
+            {
+                "name": name,
+                "segments": [{"control_points": c.tolist()} for c in cp],
+                "length": _num(
+                    np.sum(np.asarray(__import__("phjax").arc_length(path)))
+                ),
+                "bending_energy": _num(np.sum(np.asarray(bending_energy(path)))),
+                "max_curvature": _num(kmax),
+                "max_torsion": _num(tmax),
+                "min_clearance": _num(clr),
+                "shape": shape,
+                "curvature_jump": _num(
+                    np.max(np.linalg.norm(np.asarray(jump), axis=-1), initial=0.0)
+                ),
+            }
+        )
     events = []
     for e in res.events:
-        events.append({k: (_num(v) if isinstance(v, float) else v)
-                       for k, v in e.items()})
+        events.append(
+            {k: (_num(v) if isinstance(v, float) else v) for k, v in e.items()}
+        )
     return {
         "scenario": scenario.name,
         "dimension": scenario.dimension,
@@ -109,8 +124,13 @@ def result_dict(scenario, res, method) -> dict:
         "arrival_times_s": [float(x) for x in res.arrival_times],
         "arrival_spread_s": float(res.arrival_spread),
         "joins": [
-            {"vehicle": j[0], "position_gap": j[1], "tangent_gap": j[2],
-             "curvature_gap": j[3]} for j in res.joins
+            {
+                "vehicle": j[0],
+                "position_gap": j[1],
+                "tangent_gap": j[2],
+                "curvature_gap": j[3],
+            }
+            for j in res.joins
         ],
     }
 
@@ -126,8 +146,11 @@ def run_avoid(args) -> int:
 
     try:
         scenario = load_scenario(args.scenario)
-        parse_popups(scenario.sections.get("popups"), scenario.dimension,
-                     source=str(args.scenario))
+        parse_popups(
+            scenario.sections.get("popups"),
+            scenario.dimension,
+            source=str(args.scenario),
+        )
         parse_cameras(scenario.sections.get("cameras"), source=str(args.scenario))
     except ScenarioError as e:
         return _error(str(e))
@@ -160,14 +183,18 @@ def run_avoid(args) -> int:
     status = "FEASIBLE" if res.feasible else "INFEASIBLE"
     print(f"{scenario.name}: {status} ({args.method}, {len(res.replans)} replans)")
     for v in d["vehicles"]:
-        print(f"  {v['name']}: length {v['length']:.4f} m, energy "
-              f"{v['bending_energy']:.4f}, max|kappa| {v['max_curvature']:.4f}, "
-              f"clearance {v['min_clearance']}")
+        print(
+            f"  {v['name']}: length {v['length']:.4f} m, energy "
+            f"{v['bending_energy']:.4f}, max|kappa| {v['max_curvature']:.4f}, "
+            f"clearance {v['min_clearance']}"
+        )
     for e in d["events"]:
         c = e.get("clearance")
         extra = f", clearance {c:.4f} m" if isinstance(c, float) else ""
-        print(f"  t={e['time_s']:.2f} s {e['vehicle']} {e['kind']} "
-              f"obstacle {e['obstacle']}{extra}")
+        print(
+            f"  t={e['time_s']:.2f} s {e['vehicle']} {e['kind']} "
+            f"obstacle {e['obstacle']}{extra}"
+        )
     print(f"  wrote {path}")
     return EXIT_FEASIBLE if res.feasible else EXIT_INFEASIBLE
 

@@ -271,11 +271,14 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
         dist = safe_norm(pos[None] - case.others)  # (N, T)
         need = case.safety_radius + case.others_radius
         h = jnp.max(jnp.diff(tt), initial=0.0)
-        vmax = case.speed + jnp.max(safe_div(safe_norm(jnp.diff(case.others, axis=1)),
-                                             h), initial=0.0)
+        vmax = case.speed + jnp.max(
+            safe_div(safe_norm(jnp.diff(case.others, axis=1)), h), initial=0.0
+        )
         bound = 0.5 * (dist[:, 1:] + dist[:, :-1]) - 0.5 * vmax * h
-        sep = jnp.min(jnp.where(case.others_mask[:, None], bound - need[:, None],
-                                jnp.inf), initial=jnp.inf)
+        sep = jnp.min(
+            jnp.where(case.others_mask[:, None], bound - need[:, None], jnp.inf),
+            initial=jnp.inf,
+        )
     else:
         sep = jnp.asarray(jnp.inf, dtype)
     margins = jnp.stack(
@@ -402,12 +405,11 @@ def _thesis_kernel(case, num_headings=16, num_scales=12):
     viol = jax.nn.relu(case.safety_radius - jnp.minimum(clr1, clr2[:, None]))
     viol = viol + jax.nn.relu(jnp.max(k1, -1) / case.max_curvature - 1.0)
     h_best = jnp.where(
-        jnp.any(found), jnp.argmin(jnp.where(found, e_at, jnp.inf)),
+        jnp.any(found),
+        jnp.argmin(jnp.where(found, e_at, jnp.inf)),
         jnp.argmin(jnp.min(viol, -1)),
     )
-    s_best = jnp.where(
-        jnp.any(found), first_ok[h_best], jnp.argmin(viol[h_best])
-    )
+    s_best = jnp.where(jnp.any(found), first_ok[h_best], jnp.argmin(viol[h_best]))
     a = jax.tree_util.tree_map(lambda x: x[h_best, s_best], first)
     b = jax.tree_util.tree_map(lambda x: x[h_best], second)
     iters = (s_best + 1).astype(jnp.int32)
@@ -525,10 +527,17 @@ def _x0(case, point, direction):
         from ..planning._chain import segment_endpoints
 
         x["free"] = jnp.zeros((K, 2), dtype)
-        params = ChainParams(x["lg"], case.start + chord * x["pos"], x["ang"],
-                             x["logm"], x["free"])
-        ends = segment_endpoints(params, case.start, case.start_direction, case.goal,
-                                 case.goal_direction, jnp.asarray(K))
+        params = ChainParams(
+            x["lg"], case.start + chord * x["pos"], x["ang"], x["logm"], x["free"]
+        )
+        ends = segment_endpoints(
+            params,
+            case.start,
+            case.start_direction,
+            case.goal,
+            case.goal_direction,
+            jnp.asarray(K),
+        )
         a1, a2 = min_energy_angles(*(jax.lax.stop_gradient(e) for e in ends))
         x["free"] = jnp.stack([a1, a2], -1)
     return x
@@ -662,7 +671,9 @@ def _lm_solve(terms, x0, cfg):
         c0 = jnp.sum(r * r)
 
         def trial(mult):
-            a = jtj + (lam * mult) * (jnp.diag(jnp.diag(jtj)) + 1e-9 * jnp.eye(n, dtype=dtype))
+            a = jtj + (lam * mult) * (
+                jnp.diag(jnp.diag(jtj)) + 1e-9 * jnp.eye(n, dtype=dtype)
+            )
             dz = -jnp.linalg.solve(a, grad)
             dz = jnp.where(jnp.all(jnp.isfinite(dz)), dz, 0.0)
             return z + dz, cost(z + dz, rho)

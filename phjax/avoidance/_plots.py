@@ -35,15 +35,18 @@ def save_figures(scenario, res, out, *, gif=False):
     for p in parse_popups(scenario.sections.get("popups"), scenario.dimension):
         ob = p.obstacle
         if ob.is_ball:
-            ax.add_patch(matplotlib.patches.Circle(ob.center[:2], ob.radius,
-                                                   color="tab:red", alpha=0.4))
+            ax.add_patch(
+                matplotlib.patches.Circle(
+                    ob.center[:2], ob.radius, color="tab:red", alpha=0.4
+                )
+            )
         else:
             _box(ax, ob.min, ob.max, color="tab:red", alpha=0.4, label="pop-up")
     for e in res.events:
         if e["kind"] == "detected":
             _box(ax, e["lo"], e["hi"], fill=False, ls="--", ec="k")
             ax.plot(*e["position"][:2], "k^")
-    for name, path in zip(res.names, res.flown):
+    for name, path in zip(res.names, res.flown, strict=False):
         pts = np.asarray(evaluate(path, t)).reshape(-1, path.dim)
         ax.plot(pts[:, 0], pts[:, 1], label=name)
     ax.set_aspect("equal")
@@ -52,7 +55,7 @@ def save_figures(scenario, res, out, *, gif=False):
     fig.savefig(os.path.join(out, "paths.png"), dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    for name, path, v in zip(res.names, res.flown, scenario.vehicles):
+    for name, path, v in zip(res.names, res.flown, scenario.vehicles, strict=False):
         if path.dim == 2:
             k = np.asarray(curvature(path, t))
         else:
@@ -77,7 +80,7 @@ def save_figures(scenario, res, out, *, gif=False):
         ax.set_aspect("equal")
 
         def frame(i):
-            for d, p in zip(dots, paths):
+            for d, p in zip(dots, paths, strict=False):
                 j = min(i * len(p) // 40, len(p) - 1)
                 d.set_data([p[j, 0]], [p[j, 1]])
             return dots

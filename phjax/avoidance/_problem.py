@@ -48,10 +48,13 @@ class AvoidanceLimits:
         for name in ("max_curvature", "safety_radius", "max_torsion", "speed"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"`limits.{name}` must be a positive number, got {v!r}")
+                raise ValueError(
+                    f"`limits.{name}` must be a positive number, got {v!r}"
+                )
         if not 0.0 < self.max_climb_deg <= 90.0:
             raise ValueError(
-                f"`limits.max_climb_deg` must lie in (0, 90], got {self.max_climb_deg!r}"
+                "`limits.max_climb_deg` must lie in (0, 90], got "
+                f"{self.max_climb_deg!r}"
             )
 
     @classmethod
@@ -215,8 +218,9 @@ def replan_case(
     p = np.asarray(current.position, float)
     dim = p.shape[-1]
     if p.shape != (dim,) or dim not in (2, 3):
-        raise ValueError(f"`current_pose.position` must have shape (2,) or (3,), "
-                         f"got {p.shape}")
+        raise ValueError(
+            f"`current_pose.position` must have shape (2,) or (3,), got {p.shape}"
+        )
     u = np.asarray(current.direction, float)
     if u.shape != (dim,) or not np.linalg.norm(u) > 0:
         raise ValueError(
@@ -231,11 +235,15 @@ def replan_case(
     g = np.asarray(goal_pose.position, float)
     gd = np.asarray(goal_pose.direction, float)
     if g.shape != (dim,):
-        raise ValueError(f"`goal_pose` must be {dim}D like `current_pose`, got {g.shape}")
+        raise ValueError(
+            f"`goal_pose` must be {dim}D like `current_pose`, got {g.shape}"
+        )
     if not np.all(np.isfinite(np.concatenate([p, u, k, g, gd]))):
         raise ValueError("`current_pose` and `goal_pose` must be finite")
     if np.linalg.norm(g - p) <= 1e-9 * max(1.0, np.linalg.norm(p)):
-        raise ValueError(f"`goal_pose.position` coincides with the current position {p}")
+        raise ValueError(
+            f"`goal_pose.position` coincides with the current position {p}"
+        )
     obstacles = list(obstacles)
     if len(obstacles) > obstacle_capacity:
         raise ValueError(
@@ -251,7 +259,9 @@ def replan_case(
     mask = np.arange(obstacle_capacity) < n_o
     prim = (n_o - 1 if n_o else 0) if primary is None else int(primary)
     if n_o and not 0 <= prim < n_o:
-        raise ValueError(f"`primary` must index `obstacles` (0..{n_o - 1}), got {primary}")
+        raise ValueError(
+            f"`primary` must index `obstacles` (0..{n_o - 1}), got {primary}"
+        )
     if others is None:
         oth = np.zeros((0, 1, dim))
         times = np.zeros((1,))

@@ -6,7 +6,6 @@ differentiable :func:`avoidance_cost` (thesis chapter 6, methods in
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
 import jax
@@ -220,7 +219,7 @@ def _result(out, method, elapsed, blocked="") -> ReplanResult:
     seg_e = np.asarray(bending_energy(curves))[segm]
     seg_l = np.asarray(arc_length(curves))[segm]
     kmax = float(np.max(np.asarray(max_curvature(curves))[segm]))
-    margins = {k: float(v) for k, v in zip(MARGIN_NAMES, out["margins"])}
+    margins = {k: float(v) for k, v in zip(MARGIN_NAMES, out["margins"], strict=False)}
     ok = all(v >= 0 for v in margins.values())
     ok_g1 = all(margins[k] >= 0 for k in MARGIN_NAMES[:5])
     reason = blocked
@@ -309,8 +308,14 @@ def avoidance_cost(
     if not jnp.issubdtype(waypoints.dtype, jnp.floating):
         waypoints = waypoints.astype(jnp.result_type(float))
     dtype = waypoints.dtype
-    case = replan_case(current_pose, goal_pose, obstacles, limits, dtype=dtype,
-                       obstacle_capacity=max(1, len(list(obstacles))))
+    case = replan_case(
+        current_pose,
+        goal_pose,
+        obstacles,
+        limits,
+        dtype=dtype,
+        obstacle_capacity=max(1, len(list(obstacles))),
+    )
     dim = case.dim
     if waypoints.ndim != 2 or waypoints.shape[-1] not in (dim, 2 * dim):
         raise ValueError(
@@ -326,9 +331,7 @@ def avoidance_cost(
 
         u = safe_normalize(pos[2:] - pos[:-2])
         inner = 0.5 * (chords[1:] + chords[:-1])[:, None] * u
-    d_start = jnp.concatenate(
-        [(chords[0] * case.start_direction)[None], inner], 0
-    )
+    d_start = jnp.concatenate([(chords[0] * case.start_direction)[None], inner], 0)
     d_end = jnp.concatenate([inner, (chords[-1] * case.goal_direction)[None]], 0)
     curves = _segment(pos[:-1], d_start, pos[1:], d_end)  # (W + 1,)
     tg, wg = _gl(num_samples, dtype)
@@ -340,9 +343,10 @@ def avoidance_cost(
     clr = jax.nn.relu(rs - _clearance(pts, case)) / rs
     kex = jax.nn.relu(kap / case.max_curvature - 1.0)
     k0, k1 = end_curvature_vectors(curves)
-    g2 = jnp.concatenate(
-        [(k0[0] - case.start_curvature), (k0[1:] - k1[:-1]).ravel()]
-    ) / case.max_curvature
+    g2 = (
+        jnp.concatenate([(k0[0] - case.start_curvature), (k0[1:] - k1[:-1]).ravel()])
+        / case.max_curvature
+    )
     pen = jnp.mean(clr**2) + jnp.mean(kex**2) + jnp.mean(g2**2)
     w = jnp.asarray(length_weight, dtype)
     return energy * chord + w * length / chord + jnp.asarray(penalty, dtype) * pen

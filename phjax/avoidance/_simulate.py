@@ -1,4 +1,4 @@
-"""In-flight simulation: cameras see pop-up obstacles, vehicles replan (thesis fig 6.18).
+"""In-flight simulation: cameras see pop-ups, vehicles replan (thesis fig 6.18).
 
 Vehicles fly their chains at constant airspeed (position at exact arc length
 ``V t``); a camera on each vehicle's rotation-minimising frame
@@ -316,8 +316,10 @@ def simulate_flight(
         initial = plan_swarm(scenario, config=plan_config)
     elif isinstance(initial, str):
         if initial != "hermite":
-            raise ValueError(f"`initial` must be None, 'hermite', a PlanResult or "
-                             f"(curves, segment_mask), got {initial!r}")
+            raise ValueError(
+                f"`initial` must be None, 'hermite', a PlanResult or "
+                f"(curves, segment_mask), got {initial!r}"
+            )
         initial = hermite_plan(scenario)
     if hasattr(initial, "curves"):
         curves0, segm0 = initial.curves, np.asarray(initial.segment_mask)
@@ -327,7 +329,9 @@ def simulate_flight(
     veh = scenario.vehicles
     n = len(veh)
     chains = [
-        _Chain(jax.tree_util.tree_map(lambda a: a[i], curves0), segm0[i], 0.0, v.speed)
+        _Chain(
+            jax.tree_util.tree_map(lambda a, i=i: a[i], curves0), segm0[i], 0.0, v.speed
+        )
         for i, v in enumerate(veh)
     ]
     flown = [[] for _ in range(n)]
@@ -391,7 +395,9 @@ def simulate_flight(
             vis0, c0, R0 = vis_all[first, j]
             mask = vis0[k]
             truth = pts[mask]
-            coop = [i for i in viewers if i != first and vis_all[i, j][0][k][mask].all()]
+            coop = [
+                i for i in viewers if i != first and vis_all[i, j][0][k][mask].all()
+            ]
             if coop:
                 other = coop[0]
                 cs = np.stack([c0[k], vis_all[other, j][1][k]])
@@ -400,7 +406,8 @@ def simulate_flight(
                 d = d + sigma_b * rng.standard_normal(d.shape)
                 cn = cs[None] + cams.gps_noise * rng.standard_normal((len(truth), 2, 3))
                 tri = triangulate(
-                    jnp.asarray(cn), jnp.asarray(d),
+                    jnp.asarray(cn),
+                    jnp.asarray(d),
                     position_sigma=max(cams.gps_noise, 1e-6),
                     bearing_sigma=max(sigma_b, 1e-9),
                 )
@@ -421,25 +428,29 @@ def simulate_flight(
                 lo = np.minimum(lo, described[j][0])
                 hi = np.maximum(hi, described[j][1])
             described[j] = (lo, hi)
-            events.append({
-                "time_s": now,
-                "vehicle": veh[first].name,
-                "kind": "detected",
-                "obstacle": j,
-                "clearance": None,
-                "center": (0.5 * (lo + hi)).tolist(),
-                "radius": float(0.5 * np.linalg.norm(hi - lo)),
-                "lo": lo.tolist(),
-                "hi": hi.tolist(),
-                "covariance": np.asarray(cov).tolist(),
-                "cooperative": bool(coop),
-                "position": c0[k][:dim].tolist(),
-            })
+            events.append(
+                {
+                    "time_s": now,
+                    "vehicle": veh[first].name,
+                    "kind": "detected",
+                    "obstacle": j,
+                    "clearance": None,
+                    "center": (0.5 * (lo + hi)).tolist(),
+                    "radius": float(0.5 * np.linalg.norm(hi - lo)),
+                    "lo": lo.tolist(),
+                    "hi": hi.tolist(),
+                    "covariance": np.asarray(cov).tolist(),
+                    "cooperative": bool(coop),
+                    "position": c0[k][:dim].tolist(),
+                }
+            )
         # conflicts: every vehicle whose remaining path comes too close
         from ..planning import Obstacle
 
-        boxes = [Obstacle("box", min=tuple(lo), max=tuple(hi))
-                 for lo, hi in described.values()]
+        boxes = [
+            Obstacle("box", min=tuple(lo), max=tuple(hi))
+            for lo, hi in described.values()
+        ]
         order = list(described.keys())
         for i in range(n):
             if now >= arrival(i):
@@ -462,30 +473,37 @@ def simulate_flight(
             oth = [chains[m].positions(now + tt) for m in range(n) if m != i]
             ors = [limits[m].safety_radius for m in range(n) if m != i]
             res = replan_avoidance(
-                FlightState(p, u, kap), veh[i].goal, obstacles, limits[i],
-                method=method, primary=prim,
+                FlightState(p, u, kap),
+                veh[i].goal,
+                obstacles,
+                limits[i],
+                method=method,
+                primary=prim,
                 others=np.stack(oth) if oth else None,
                 others_radius=np.asarray(ors) if oth else None,
                 times=tt if oth else None,
-                obstacle_capacity=obstacle_capacity, config=config,
+                obstacle_capacity=obstacle_capacity,
+                config=config,
             )
             flown_part, _ = chains[i].cut(now)
             flown[i].extend(flown_part)
             joins.append(_join_gaps(veh[i].name, p, u, kap, res))
             chains[i] = _Chain(res.curves, res.segment_mask, now, veh[i].speed)
             replans.append(res)
-            events.append({
-                "time_s": now,
-                "vehicle": veh[i].name,
-                "kind": "replanned",
-                "obstacle": order[int(np.argmin(clr))],
-                "clearance": res.margins["clearance"] + limits[i].safety_radius,
-                "method": method,
-                "feasible": res.feasible,
-                "reason": res.reason,
-                "route": res.route,
-                "solve_time_s": res.solve_time_s,
-            })
+            events.append(
+                {
+                    "time_s": now,
+                    "vehicle": veh[i].name,
+                    "kind": "replanned",
+                    "obstacle": order[int(np.argmin(clr))],
+                    "clearance": res.margins["clearance"] + limits[i].safety_radius,
+                    "method": method,
+                    "feasible": res.feasible,
+                    "reason": res.reason,
+                    "route": res.route,
+                    "solve_time_s": res.solve_time_s,
+                }
+            )
     # finish: the rest of every chain is flown
     out, mins = [], []
     truths = list(scenario.obstacles) + [p.obstacle for p in popups]
@@ -499,16 +517,18 @@ def simulate_flight(
         if j in described:
             d = [_true_clearance(out[i], [p.obstacle]) for i in range(n)]
             i = int(np.argmin(d))
-            events.append({
-                "time_s": arrival(i),
-                "vehicle": veh[i].name,
-                "kind": "cleared",
-                "obstacle": j,
-                "clearance": float(d[i]),
-            })
+            events.append(
+                {
+                    "time_s": arrival(i),
+                    "vehicle": veh[i].name,
+                    "kind": "cleared",
+                    "obstacle": j,
+                    "clearance": float(d[i]),
+                }
+            )
     arr = np.array([arrival(i) for i in range(n)])
     ok = all(r.feasible for r in replans) and all(
-        m >= lim.safety_radius for m, lim in zip(mins, limits)
+        m >= lim.safety_radius for m, lim in zip(mins, limits, strict=False)
     )
     return FlightResult(
         names=tuple(v.name for v in veh),
@@ -535,8 +555,9 @@ def hermite_plan(scenario):
     u0 = np.array([v.start.direction for v in scenario.vehicles])
     u1 = np.array([v.goal.direction for v in scenario.vehicles])
     ch = np.linalg.norm(p1 - p0, axis=-1, keepdims=True)
-    c = _segment(jnp.asarray(p0), jnp.asarray(ch * u0), jnp.asarray(p1),
-                 jnp.asarray(ch * u1))
+    c = _segment(
+        jnp.asarray(p0), jnp.asarray(ch * u0), jnp.asarray(p1), jnp.asarray(ch * u1)
+    )
     c = jax.tree_util.tree_map(lambda a: a[:, None], c)
     return c, np.ones((len(p0), 1), bool)
 
