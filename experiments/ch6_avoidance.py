@@ -171,7 +171,7 @@ def run(quick: bool = False) -> dict:
         "table_6_1": table,
         "thesis_table_6_1": THESIS,
         "random": batches,
-        "initial_control_points": np.asarray(initial.control_points)[0].tolist(),
+        "initial_control_points": np.asarray(initial.control_points)[0, 0].tolist(),
     }
 
 

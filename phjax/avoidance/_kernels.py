@@ -231,8 +231,10 @@ MARGIN_NAMES = (
 
 def certify_chain(curves, seg_mask, case, num_samples=2000):
     """Certify one replanned chain: the planner's exact certificate
-    (:func:`phjax.planning.certify`: exact curvature/torsion maxima, Lipschitz
-    clearance bound, G² joins) plus the start-curvature match, the climb angle
+    (:func:`phjax.planning.certify`: exact curvature maximum, Lipschitz
+    clearance bound, G² joins; in 3D the torsion is checked where the vehicle
+    banks, ``|τ| min(1, |κ|/κmax) <= τmax`` on dense samples, because the exact
+    max ``|τ|`` is unbounded near inflections) plus the start-curvature match, the climb angle
     (dense samples) and separation from the other vehicles (their positions at
     ``case.times``; Lipschitz bound in time).
 
@@ -258,8 +260,16 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
         u = safe_normalize(evaluate(curves, t, derivative=1))
         climb = jnp.max(jnp.where(seg_mask[:, None], jnp.abs(u[..., 2]), 0.0))
         climb_margin = case.sin_climb - climb
+        # torsion where the vehicle banks: |τ| min(1, |κ|/κmax) on dense samples
+        # (torsion is undefined at inflections and unbounded near them, where
+        # the bank angle is ~0; the planner's exact max |τ| is kept there)
+        _, kap, tau, _ = sampled_geometry(curves, t)
+        wt = jnp.abs(tau) * jnp.minimum(1.0, kap / case.max_curvature)
+        wt = jnp.max(jnp.where(seg_mask[:, None], wt, 0.0))
+        torsion_margin = case.max_torsion - wt
     else:
         climb_margin = jnp.asarray(jnp.inf, dtype)
+        torsion_margin = cert.torsion_margin[0]
     if case.others.shape[0]:
         tt = case.times
         pos = positions_at_times(
@@ -284,7 +294,7 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
     margins = jnp.stack(
         [
             cert.curvature_margin[0],
-            cert.torsion_margin[0],
+            torsion_margin,
             cert.clearance_margin[0],
             climb_margin,
             sep,
@@ -583,7 +593,8 @@ def _constraint_fns(case, cfg, branch):
         if case.dim == 3:
             tmax = case.max_torsion * (1.0 - cfg.curvature_slack)
             # robust (bounded growth) form: torsion is huge near inflections
-            xt = jax.nn.relu(jnp.abs(tau) / tmax - 1.0)
+            wt = jnp.abs(tau) * jnp.minimum(1.0, kap / case.max_curvature)
+            xt = jax.nn.relu(wt / tmax - 1.0)
             out.append((xt / (1.0 + xt)).ravel())
             u = safe_div(d1, sig[..., None])
             out.append((jnp.abs(u[..., 2]) - 0.98 * case.sin_climb).ravel())
