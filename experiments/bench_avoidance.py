@@ -39,14 +39,22 @@ def run(quick: bool = False, reps: int = 40, batch: int = 1000) -> dict:
         return FlightState(p, np.array([np.cos(h), np.sin(h)]), np.zeros(1))
 
     out = {"device": jax.devices()[0].platform, "dtype": "float64"}
-    for m in ("curvature", "thesis", "gradient"):
-        replan_avoidance(state(), goal, [box], lim, method=m)  # compile
+    fast = dict(
+        obstacle_capacity=2,
+        config=GradientConfig(num_samples=12, num_steps=25, top=2),
+    )
+    runs = {"curvature": {}, "thesis": {}, "gradient": {}, "gradient-fast": fast}
+    if quick:  # smoke run: no extra compile
+        del runs["gradient-fast"]
+    for name, kw in runs.items():
+        m = name.split("-")[0]
+        replan_avoidance(state(), goal, [box], lim, method=m, **kw)  # compile
         ts, ok = [], 0
         for _ in range(reps):
-            r = replan_avoidance(state(), goal, [box], lim, method=m)
+            r = replan_avoidance(state(), goal, [box], lim, method=m, **kw)
             ts.append(r.solve_time_s)
             ok += r.feasible
-        out[m] = {
+        out[name] = {
             "p50_ms": 1e3 * float(np.percentile(ts, 50)),
             "p99_ms": 1e3 * float(np.percentile(ts, 99)),
             "min_ms": 1e3 * float(np.min(ts)),

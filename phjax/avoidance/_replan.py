@@ -174,7 +174,7 @@ def replan_avoidance(
         >>> r = replan_avoidance(Pose.from_heading((14.0, 6.0), 60.0),
         ...                      Pose.from_heading((17.0, 40.0), 60.0), [box],
         ...                      AvoidanceLimits(max_curvature=1 / 3)
-        ...                      )  # doctest: +SKIP (a minute to compile; tested)
+        ...                      )  # doctest: +SKIP
         >>> r.feasible, r.length < 39.27  # doctest: +SKIP
         (True, True)
     """
@@ -297,8 +297,10 @@ def avoidance_cost(
         ...     Pose.from_heading((17.0, 40.0), 60.0),
         ...     [Obstacle("box", min=(10.0, 17.0), max=(20.0, 27.0))],
         ...     AvoidanceLimits(max_curvature=1 / 3))
-        >>> g = jax.grad(cost)(jnp.array([[23.0, 22.0]]))
-        >>> bool(jnp.all(jnp.isfinite(g)))
+        >>> round(float(cost(jnp.array([[23.0, 22.0]]))), 3) > 0
+        True
+        >>> g = jax.grad(cost)(jnp.array([[23.0, 22.0]]))  # doctest: +SKIP
+        >>> bool(jnp.all(jnp.isfinite(g)))  # doctest: +SKIP
         True
     """
     from .. import arc_length

@@ -345,6 +345,7 @@ def simulate_flight(
     limits = [AvoidanceLimits.from_vehicle(v) for v in veh]
     now = 0.0
     dt = cams.interval_s
+    bucket = 0
 
     def arrival(i):
         return chains[i].t0 + chains[i].length / chains[i].speed
@@ -357,7 +358,7 @@ def simulate_flight(
             break
         # pad to a power-of-two bucket (repeat the last time): no recompiles
         n_t = times.size
-        bucket = 1 << max(4, (n_t - 1).bit_length())
+        bucket = max(bucket, 1 << max(4, (n_t - 1).bit_length()))
         times = np.concatenate([times, np.full(bucket - n_t, times[-1])])
         seen = np.zeros((len(times), n, len(popups)), bool)
         vis_all = {}
