@@ -60,7 +60,7 @@ CONTRACT_TOP = {
     "margins": dict,
     "timing_s": dict,
 }
-EXTRA_TOP = {"violations", "iterations"}  # documented extensions
+EXTRA_TOP = {"violations", "iterations", "escalation"}  # documented extensions
 CONTRACT_VEHICLE = {
     "name",
     "segments",
@@ -71,7 +71,7 @@ CONTRACT_VEHICLE = {
     "min_clearance",
     "shape",
 }
-EXTRA_VEHICLE = {"curvature_jump"}  # documented extension
+EXTRA_VEHICLE = {"curvature_jump", "speed"}  # documented extensions (speed: phjax plan)
 MARGINS = {"curvature", "torsion", "clearance", "separation", "equal_length"}
 
 

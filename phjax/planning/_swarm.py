@@ -18,27 +18,44 @@ Entry points
   without building per-swarm result objects.
 
 Method ``"gradient"`` (default); the kernel is :mod:`._solver`. Decision
-variables per vehicle: log end-derivative magnitudes (one per end, chord units),
-spatial free angles ``(Δ1, Δ2)`` per segment, the planar branch (the
-minimum-energy one of the four at the current iterate; the choice carries no
-gradient) and, for chains, the intermediate poses (position, heading/climb,
-magnitude). Objective: bending energy and length plus penalties (curvature/torsion
-excess over slightly reduced bounds, clearance and separation below the required
-distance plus a slack, the equal-arrival residual, the curvature jumps at the
-joints of chains) whose weight grows geometrically over the ``num_steps`` Adam
-steps (penalty continuation) inside one ``lax.scan``. ``num_restarts`` seeded
-initialisations run side by side; the best (feasible on the sampled checks first,
-then lowest cost) is kept, lengths are equalised by a monotone shift of the log
-magnitudes, chains are projected exactly onto curvature continuity (G²) and equal
-lengths (:mod:`._project`), and the result is certified
-(:func:`phjax.planning._certify.certify`, a separate compiled call).
+variables per vehicle: log end-derivative magnitudes (one per end, in units of
+the vehicle's own chord), spatial free angles ``(Δ1, Δ2)`` per segment, the
+planar branch (the minimum-energy one of the four at the current iterate; the
+choice carries no gradient) and, for chains, the intermediate poses (position,
+heading/climb, magnitude). The solve has three parts:
+
+1. **Penalty stage** (global search): bending energy and length plus penalties
+   (curvature/torsion excess over slightly reduced bounds, clearance and
+   separation below the required distance plus a slack, the equal-arrival
+   residual, the curvature jumps at the joints of chains) whose weight grows
+   geometrically over ``num_steps`` Adam steps inside one ``lax.scan``;
+   ``num_restarts`` seeded initialisations run side by side. The best restart
+   is kept per swarm, and per vehicle for vehicles that cannot interact with
+   any other (no equal arrival, bounding boxes of their control polygons apart
+   by more than the sum of safety radii).
+2. **Constrained refinement** (:mod:`._auglag`): an augmented Lagrangian with
+   one multiplier per sampled constraint (curvature and torsion per sample and
+   at the exact maximisers, clearance per sample, separation per pair and time
+   sample, equal arrival, G² joints) around an L-BFGS inner solve, against
+   bounds tightened by ``refine_*_slack``; each swarm stops at its own
+   tolerance (``refine_tolerance``).
+3. **Exact equalities**: lengths equalised by a monotone shift of the log
+   magnitudes, chains projected onto G² and equal lengths (:mod:`._project`);
+   then the exact certificate (:func:`phjax.planning._certify.certify`, a
+   separate compiled call).
 
 Stage 2 (chains): the vehicles of swarms that fail with single segments, and
 planar vehicles whose certified single segment is longer than
 ``1 + chain_threshold`` times their Dubins length (the lower bound), are re-solved
 with ``max_segments`` segments (intermediate poses initialised along the Dubins
 path or by splitting the single-segment solution); the better certified plan of
-the two stages is kept (for swarms certified in both: the shorter).
+the two stages is kept (for swarms certified in both: the shorter). Both stages
+share one compiled solver.
+
+Escalation: a swarm that fails certification is re-planned up a ladder (new
+seed and doubled refinement slacks; twice the restarts and 1.5 times the steps;
+one more segment) while the solving time so far is below
+``PlanConfig.time_limit``; ``PlanResult.level`` records the level kept.
 
 Method ``"thesis"``: the thesis' iterative baseline (:mod:`._thesis`), certified by
 the same certifier.
@@ -57,6 +74,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._certify import MARGIN_NAMES, Certificate
+from ._compile import bucket_capacity
 from ._config import PlanConfig
 from ._problem import SwarmProblem
 from ._solver import batched_certify, batched_solver
@@ -74,7 +92,7 @@ __all__ = [
 _COMPILED: dict = {}  # compile cache keyed by shapes/dtypes/static settings
 
 
-def _compiled(name: str, fn_factory, args):
+def _compiled(name, fn_factory, args, on_compile=None):
     leaves, treedef = jax.tree_util.tree_flatten(args)
     key = (
         name,
@@ -91,6 +109,8 @@ def _compiled(name: str, fn_factory, args):
     hit = _COMPILED.get(key)
     if hit is not None:
         return hit, 0.0
+    if on_compile is not None:
+        on_compile()
     t0 = time.perf_counter()
     exe = fn_factory().lower(*args).compile()
     dt = time.perf_counter() - t0
@@ -166,6 +186,8 @@ class PlanResult:
         iterations: optimiser steps taken (all stages; thesis: search evaluations).
         timing: ``{"compile": s, "solve": s}``.
         certificate: the raw :class:`Certificate` (NumPy leaves).
+        level, level_label: the escalation level whose plan this is (0,
+            ``"default"``: the first try).
     """
 
     scenario: str
@@ -188,6 +210,8 @@ class PlanResult:
     iterations: int
     timing: dict
     certificate: Certificate | None = None
+    level: int = 0
+    level_label: str = "default"
 
     def to_dict(self) -> dict:
         """The ``result.json`` structure (contract keys plus ``violations`` and
@@ -227,6 +251,7 @@ class PlanResult:
             "timing_s": {k: float(self.timing[k]) for k in ("compile", "solve")},
             "violations": list(self.violations),
             "iterations": int(self.iterations),
+            "escalation": {"level": int(self.level), "label": self.level_label},
         }
 
 
@@ -291,7 +316,8 @@ def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
 
 
 def _result_from_arrays(
-    b, arrays, eq_flags, names, scen_name, dim, method, iterations, timing, tol
+    b, arrays, eq_flags, names, scen_name, dim, method, iterations, timing, tol,
+    level=(0, "default"),
 ) -> PlanResult:
     from .. import PHQuintic, bending_energy, classify_shape
 
@@ -343,6 +369,8 @@ def _result_from_arrays(
         iterations=int(iterations),
         timing=dict(timing),
         certificate=cert,
+        level=level[0],
+        level_label=level[1],
     )
 
 
@@ -372,7 +400,12 @@ def _as_problems(scenarios, names):
             raise TypeError(
                 f"`scenarios[{i}]` must be a Scenario, got {type(s).__name__}"
             )
-    prob = stack_problems(scenarios)
+    # bucketed capacities: scenarios of similar size share compiled code
+    prob = stack_problems(
+        scenarios,
+        agent_capacity=bucket_capacity(max(s.num_vehicles for s in scenarios)),
+        obstacle_capacity=bucket_capacity(max(len(s.obstacles) for s in scenarios)),
+    )
     names = [list(s.vehicle_names) for s in scenarios]
     segs = max(s.options.max_segments for s in scenarios)
     enclose = any(s.options.enclosing_ball for s in scenarios)
@@ -410,13 +443,18 @@ def plan_problems(
 
 
 def _plan_arrays(
-    prob: SwarmProblem, method: str, config: PlanConfig, k_max: int, devices=None
+    prob: SwarmProblem,
+    method: str,
+    config: PlanConfig,
+    k_max: int,
+    devices=None,
+    progress=None,
 ):
     if method not in ("gradient", "thesis"):
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
     dtype = prob.start.dtype
     # max_segments is passed as k_max: strip it so that stage 1 compiles once
-    cfg = dataclasses.replace(config, max_segments=None).data(dtype)
+    cfg = dataclasses.replace(config, max_segments=None, time_limit=None).data(dtype)
     nb = prob.start.shape[0]
     ndev = _num_devices(devices)
     n_pad = (-nb) % ndev
@@ -425,12 +463,21 @@ def _plan_arrays(
     a = prob.start.shape[1]
     clock = {"compile": 0.0, "solve": 0.0}
 
+    say = progress or (lambda msg: None)
+    labels = {"grad": "solver", "grad1": "solver", "certify": "certificate",
+              "thesis": "thesis baseline"}
+
     def run(key, factory, args):
-        exe, dt = _compiled(key, factory, args)
-        clock["compile"] += dt
         t0 = time.perf_counter()
+        exe, dt = _compiled(key, factory, args, lambda: say(
+            f"  compiling the {labels[key[0]]} for this problem size (cached "
+            "for the next run)"))
+        clock["compile"] += dt
+        t1 = time.perf_counter()
         out = jax.block_until_ready(exe(*args))
-        clock["solve"] += time.perf_counter() - t0
+        clock["solve"] += time.perf_counter() - t1
+        if time.perf_counter() - t0 > 1.0:
+            say(f"  {labels[key[0]]}: {time.perf_counter() - t0:.1f} s")
         return out
 
     def certified(curves, segm, problems):
@@ -444,8 +491,18 @@ def _plan_arrays(
         cert = certified(curves, segm, probp)
         return _unpadded(curves, segm, cert, nb, 0, clock)
     n1 = _shard(jnp.ones((nb + n_pad, a), dtype=jnp.int32), devices)
-    args = (probp, n1, cfg_r)
-    curves, segm, params = run(("grad1",), lambda: batched_solver(1, False), args)
+    if k_max == 1:
+        args = (probp, n1, cfg_r)
+        curves, segm, params = run(("grad1",), lambda: batched_solver(1, False), args)
+    else:
+        # one compiled solver for both stages: stage 1 is the chain solver with
+        # single segments (capacity k_max) and no chain starts
+        init0 = _shard(_dummy_init(prob, nb + n_pad, k_max), devices)
+        no = _shard(jnp.zeros((nb + n_pad,), bool), devices)
+        args = (probp, n1, cfg_r, init0, no)
+        curves, segm, params = run(
+            ("grad", k_max), lambda: batched_solver(k_max, True), args
+        )
     cert = certified(curves, segm, probp)
     iters = config.num_steps
     feas = np.asarray(cert.feasible)[:nb]
@@ -453,6 +510,7 @@ def _plan_arrays(
     if k_max > 1 and chained.any():
         # stage 2: chains for the offending vehicles of failing swarms and for
         # planar vehicles far above their Dubins length
+        say(f"  chains (up to {k_max} segments) for {int(chained.sum())} vehicle(s)")
         bad = np.flatnonzero(chained.any(axis=-1))
         nseg = np.where(chained[bad], k_max, 1).astype(np.int32)
         sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[bad]), prob)
@@ -461,15 +519,19 @@ def _plan_arrays(
             jax.tree_util.tree_map(lambda x: np.asarray(x)[bad], params),
         )
         m = len(bad)
-        pad2 = (-m) % ndev
+        # the stage-1 batch size where it is small (the same compiled code),
+        # else a bucket of the re-planned count
+        size = nb + n_pad if nb <= 8 else min(nb + n_pad, bucket_capacity(m))
+        pad2 = size - m + ((-size) % ndev)
         sub_p = _shard(_pad_batch(sub, pad2), devices)
         init_p = _shard(
             _pad_batch(jax.tree_util.tree_map(jnp.asarray, init), pad2), devices
         )
         nseg_p = _shard(_pad_batch(jnp.asarray(nseg), pad2), devices)
-        args2 = (sub_p, nseg_p, cfg_r, init_p)
+        yes = _shard(jnp.ones((m + pad2,), bool), devices)
+        args2 = (sub_p, nseg_p, cfg_r, init_p, yes)
         curves2, segm2, _ = run(
-            ("grad2", k_max), lambda: batched_solver(k_max, True), args2
+            ("grad", k_max), lambda: batched_solver(k_max, True), args2
         )
         cert2 = certified(curves2, segm2, sub_p)
         iters += config.num_steps
@@ -479,27 +541,11 @@ def _plan_arrays(
         cert2 = jax.tree_util.tree_map(cut, cert2)
         feas2 = np.asarray(cert2.feasible)
         # merge: pad stage-1 arrays to K = k_max, take stage 2 where it is better
-        curves_np = jax.tree_util.tree_map(lambda x: np.asarray(x)[:nb], curves)
-
-        def pad_k(x):
-            return np.concatenate([x, np.repeat(x[:, :, -1:], k_max - 1, axis=2)], 2)
-
-        cp = pad_k(curves_np.control_points)
-        pre = pad_k(curves_np.preimage)
-        sm = np.concatenate(
-            [np.asarray(segm)[:nb], np.zeros((nb, a, k_max - 1), bool)], axis=2
-        )
-        cert_np = jax.tree_util.tree_map(lambda x: np.array(x)[:nb], cert)
-        seg_fields = ("segment_max_curvature", "segment_max_torsion", "segment_length")
-        cert_np = dataclasses.replace(
-            cert_np,
-            **{
-                f: np.concatenate(
-                    [getattr(cert_np, f), np.zeros((nb, a, k_max - 1))], axis=2
-                )
-                for f in seg_fields
-            },
-        )
+        base = _padded_segments(_unpadded(curves, segm, cert, nb, 0, {}), k_max)
+        cp = base["curves"].control_points
+        pre = base["curves"].preimage
+        sm = base["segment_mask"]
+        cert_np = base["certificate"]
         for r, b in enumerate(bad):
             if feas[b]:  # both certified: keep the shorter
                 better = feas2[r] and (
@@ -526,6 +572,26 @@ def _plan_arrays(
             timing=dict(clock),
         )
     return _unpadded(curves, segm, cert, nb, iters, clock)
+
+
+def _dummy_init(prob: SwarmProblem, n: int, k_max: int):
+    """Placeholder stage-2 inputs for stage 1 (never selected): zero
+    single-segment curves ``(n, A)`` and chain parameters of capacity ``k_max``."""
+    from .. import PHQuintic
+    from ._chain import ChainParams
+
+    a, dim = prob.start.shape[1:]
+    dt = prob.start.dtype
+    z = lambda *shape: jnp.zeros((n, a) + shape, dt)  # noqa: E731
+    curves = PHQuintic(z(6, dim), z(3, 2 if dim == 2 else 4))
+    params = ChainParams(
+        log_gains=z(2),
+        node_position=z(k_max - 1, dim),
+        node_angles=z(k_max - 1, dim - 1),
+        node_log_magnitude=z(k_max - 1),
+        free_angles=z(k_max, 2),
+    )
+    return curves, params
 
 
 def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
@@ -566,6 +632,124 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
     return off
 
 
+_SEGMENT_FIELDS = ("segment_max_curvature", "segment_max_torsion", "segment_length")
+
+
+def _padded_segments(out: dict, k: int) -> dict:
+    """A raw result (``_plan_arrays``' dict) as writable NumPy arrays with the
+    segment axis padded to ``k`` (copies of the last segment, masked off)."""
+    from .. import PHQuintic
+
+    curves = jax.tree_util.tree_map(np.array, out["curves"])
+    segm = np.array(out["segment_mask"])
+    cert = jax.tree_util.tree_map(np.array, out["certificate"])
+    extra = k - segm.shape[-1]
+    if extra <= 0:
+        return dict(out, curves=curves, segment_mask=segm, certificate=cert)
+
+    def pad(x):
+        return np.concatenate([x, np.repeat(x[:, :, -1:], extra, axis=2)], 2)
+
+    curves = PHQuintic(pad(curves.control_points), pad(curves.preimage))
+    segm = np.concatenate([segm, np.zeros(segm.shape[:2] + (extra,), bool)], 2)
+    cert = dataclasses.replace(
+        cert,
+        **{
+            f: np.concatenate(
+                [getattr(cert, f), np.zeros(segm.shape[:2] + (extra,))], axis=2
+            )
+            for f in _SEGMENT_FIELDS
+        },
+    )
+    return dict(out, curves=curves, segment_mask=segm, certificate=cert)
+
+
+def _escalation_levels(config: PlanConfig, k_max: int):
+    """The ladder: ``(label, config, k_max)`` per level, level 0 the defaults."""
+    rep = dataclasses.replace
+    seed = int(config.seed)
+    wide = rep(
+        config,
+        seed=seed + 1,
+        refine_curvature_slack=2.0 * float(config.refine_curvature_slack),
+        refine_clearance_slack=2.0 * float(config.refine_clearance_slack),
+        refine_separation_slack=2.0 * float(config.refine_separation_slack),
+    )
+    more = rep(
+        wide,
+        seed=seed + 2,
+        num_restarts=2 * config.num_restarts,
+        num_steps=(3 * config.num_steps) // 2,
+    )
+    return (
+        ("default", config, k_max),
+        ("reseeded, wider slacks", wide, k_max),
+        ("more restarts and steps", more, k_max),
+        ("one more segment", rep(more, seed=seed + 3), k_max + 1),
+    )
+
+
+def _min_margin(cert, b) -> float:
+    m = np.asarray(cert.margins[b][:4], dtype=float)
+    return float(np.min(np.where(np.isnan(m), -np.inf, m)))
+
+
+def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None):
+    """Plan, then re-plan the swarms that fail certification one level up the
+    ladder (:func:`_escalation_levels`) while ``config.time_limit`` allows.
+
+    Returns ``_plan_arrays``' dict plus ``level`` ``(N,)`` (the level whose plan
+    is kept) and ``levels`` (the labels)."""
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    nb = prob.start.shape[0]
+    levels = _escalation_levels(config, k_max)
+    say(f"planning {nb} swarm(s), level 0 ({levels[0][0]})")
+    out = _plan_arrays(prob, method, config, k_max, progress=progress)
+    say(_progress_line(out, t0))
+    level = np.zeros(nb, np.int32)
+    limit = config.time_limit
+    if method != "gradient" or limit is None:
+        return dict(out, level=level, levels=[levels[0][0]])
+    for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
+        feas = np.asarray(out["certificate"].feasible)
+        todo = np.flatnonzero(~feas)
+        # the budget bounds solving, not compiling (a cold cache compiles
+        # every new problem size once)
+        if todo.size == 0 or out["timing"]["solve"] >= limit:
+            break
+        say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
+        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[todo]), prob)
+        new = _plan_arrays(sub, method, cfg_i, k_i, progress=progress)
+        say(_progress_line(new, t0))
+        k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
+        out, new = _padded_segments(out, k), _padded_segments(new, k)
+        cert_new = new["certificate"]
+        for r, b in enumerate(todo):
+            if cert_new.feasible[r] or _min_margin(cert_new, r) > _min_margin(
+                out["certificate"], b
+            ):
+                out["curves"].control_points[b] = new["curves"].control_points[r]
+                out["curves"].preimage[b] = new["curves"].preimage[r]
+                out["segment_mask"][b] = new["segment_mask"][r]
+                for f in dataclasses.fields(Certificate):
+                    getattr(out["certificate"], f.name)[b] = getattr(cert_new, f.name)[r]
+                level[b] = i
+        out["iterations"] += new["iterations"]
+        for key in out["timing"]:
+            out["timing"][key] += new["timing"][key]
+    return dict(out, level=level, levels=[lv[0] for lv in levels])
+
+
+def _progress_line(out: dict, t0: float) -> str:
+    feas = np.asarray(out["certificate"].feasible)
+    t = out["timing"]
+    return (
+        f"  {int(feas.sum())}/{feas.size} certified (compile {t['compile']:.1f} s, "
+        f"solve {t['solve']:.1f} s; {time.perf_counter() - t0:.1f} s so far)"
+    )
+
+
 def _unpadded(curves, segm, cert, nb, iters, clock) -> dict:
     """The raw batched result with the sharding padding (rows >= nb) removed."""
     cut = lambda x: x[:nb]  # noqa: E731
@@ -579,7 +763,12 @@ def _unpadded(curves, segm, cert, nb, iters, clock) -> dict:
 
 
 def plan_swarms(
-    scenarios, *, method: str = "gradient", config: PlanConfig | None = None, names=None
+    scenarios,
+    *,
+    method: str = "gradient",
+    config: PlanConfig | None = None,
+    names=None,
+    progress=None,
 ) -> list[PlanResult]:
     """Plan many swarms in one jitted, vmapped (and device-sharded) call.
 
@@ -592,10 +781,14 @@ def plan_swarms(
             ``max_segments=None`` takes the scenarios' ``options.max_segments``.
         names: vehicle names when passing a :class:`SwarmProblem` (one list for
             all swarms or one per swarm).
+        progress: optional ``str -> None`` called with a line per stage and
+            escalation level (the CLI prints them).
 
     Returns:
         One :class:`PlanResult` per swarm, in order. ``timing`` is the batch's
-        (shared by all results).
+        (shared by all results). A swarm that fails certification is re-planned
+        up the escalation ladder while ``config.time_limit`` allows;
+        ``PlanResult.level`` says which level's plan was kept.
 
     Raises:
         ValueError: unknown method; TypeError: wrong input type.
@@ -604,7 +797,7 @@ def plan_swarms(
     prob, names, scen_names, dim, segs, enclose = _as_problems(scenarios, names)
     # (options.enclosing_ball: Scenario.to_problem already replaced the boxes)
     k_max = config.max_segments or segs or 1
-    out = _plan_arrays(prob, method, config, k_max)
+    out = _plan_escalating(prob, method, config, k_max, progress)
     arrays = (out["curves"], out["segment_mask"], out["certificate"])
     eq_flags = np.asarray(prob.equal_length)
     tol = float(config.length_tolerance)
@@ -620,13 +813,19 @@ def plan_swarms(
             out["iterations"],
             out["timing"],
             tol,
+            level=(int(out["level"][b]), out["levels"][int(out["level"][b])]),
         )
         for b in range(len(names))
     ]
 
 
 def plan_swarm(
-    scenario, *, method: str = "gradient", config: PlanConfig | None = None, names=None
+    scenario,
+    *,
+    method: str = "gradient",
+    config: PlanConfig | None = None,
+    names=None,
+    progress=None,
 ) -> PlanResult:
     """Plan one swarm: :func:`plan_swarms` on a batch of one.
 
@@ -646,5 +845,7 @@ def plan_swarm(
                 "`scenario` must be one unbatched SwarmProblem (start (A, dim)), got "
                 f"start shape {tuple(scenario.start.shape)}; use plan_swarms"
             )
-        return plan_swarms(scenario, method=method, config=config, names=names)[0]
-    return plan_swarms([scenario], method=method, config=config)[0]
+        return plan_swarms(
+            scenario, method=method, config=config, names=names, progress=progress
+        )[0]
+    return plan_swarms([scenario], method=method, config=config, progress=progress)[0]
