@@ -291,3 +291,14 @@ def test_experiment_and_benchmark_smoke(gradient_result):
     assert set(res["random"]["2d"]) >= {"curvature", "thesis", "gradient"}
     b = mods["bench_avoidance"].run(quick=True)
     assert b["gradient"]["p50_ms"] > 0
+
+
+def test_cluster_corridor_or_around_is_reported(gradient_result):
+    # two boxes with a 6 m gap on the direct line: the gradient method tries the
+    # corridor between them and the ways around (shared compile), reports which
+    a = Obstacle("box", min=(6.0, 17.0), max=(12.5, 27.0))
+    b = Obstacle("box", min=(18.5, 17.0), max=(25.0, 27.0))
+    r = replan_avoidance(START, GOAL, [a, b], LIMITS)
+    assert r.feasible, r.reason
+    assert r.route == "corridor"  # it flies between the two boxes
+    dense_check(r, [a, b], LIMITS)

@@ -234,9 +234,9 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
     (:func:`phjax.planning.certify`: exact curvature maximum, Lipschitz
     clearance bound, G² joins; in 3D the torsion is checked where the vehicle
     banks, ``|τ| min(1, |κ|/κmax) <= τmax`` on dense samples, because the exact
-    max ``|τ|`` is unbounded near inflections) plus the start-curvature match, the climb angle
-    (dense samples) and separation from the other vehicles (their positions at
-    ``case.times``; Lipschitz bound in time).
+    max ``|τ|`` is unbounded near inflections) plus the start-curvature match,
+    the climb angle (dense samples) and separation from the other vehicles
+    (their positions at ``case.times``; Lipschitz bound in time).
 
     Returns:
         ``(margins (7,) in the order of MARGIN_NAMES, energy, length)``.

@@ -206,7 +206,40 @@ def replan_avoidance(
     out = _replan_jit(case, cfg, method)
     out = jax.block_until_ready(out)
     elapsed = time.perf_counter() - t0
-    return _result(out, method, elapsed, blocked)
+    res = _result(out, method, elapsed, blocked)
+    if _through_corridor(res, obstacles):
+        res = dataclasses.replace(res, route="corridor")
+    return res
+
+
+def _through_corridor(res, obstacles) -> bool:
+    """Whether the path flies between two obstacles: some point inside the
+    bounding box of a pair of boxes but outside both (the free corridor)."""
+    from .. import evaluate
+
+    boxes = []
+    for ob in obstacles:
+        ob = ob.as_obstacle() if hasattr(ob, "as_obstacle") else ob
+        if ob.is_ball:
+            c, r = np.asarray(ob.center), ob.radius
+            boxes.append((c - r, c + r))
+        else:
+            boxes.append((np.asarray(ob.min), np.asarray(ob.max)))
+    if len(boxes) < 2:
+        return False
+    t = jnp.linspace(0.0, 1.0, 200, dtype=res.curves.dtype)
+    pts = np.asarray(evaluate(res.curves, t))[res.segment_mask].reshape(
+        -1, 2 if res.curves.dim == 2 else 3
+    )
+    inside = [np.all((pts >= lo) & (pts <= hi), -1) for lo, hi in boxes]
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            lo = np.minimum(boxes[i][0], boxes[j][0])
+            hi = np.maximum(boxes[i][1], boxes[j][1])
+            between = np.all((pts >= lo) & (pts <= hi), -1) & ~inside[i] & ~inside[j]
+            if between.any():
+                return True
+    return False
 
 
 def _result(out, method, elapsed, blocked="") -> ReplanResult:
