@@ -77,8 +77,9 @@ def run(quick: bool = False, reps: int = 40, batch: int = 1000) -> dict:
     margins = np.asarray(res["margins"])
     out["batch"] = {
         "size": batch,
-        "compile_s": t1 - t0 - (t2 - t1),
+        "first_call_s": t1 - t0,  # compile + run
         "run_s": t2 - t1,
+        "per_popup_ms": 1e3 * (t2 - t1) / batch,
         "certified": float(np.mean(np.all(margins >= 0, -1))),
     }
     return out
