@@ -396,29 +396,36 @@ def simulate_flight(
             vis0, c0, R0 = vis_all[first, j]
             mask = vis0[k]
             truth = pts[mask]
-            coop = [
-                i for i in viewers if i != first and vis_all[i, j][0][k][mask].all()
-            ]
+            # single view: isotropic noise gps + range * pixel / f
+            rng_m = np.linalg.norm(truth - c0[k], axis=-1)
+            sig = cams.gps_noise + rng_m * sigma_b
+            est = truth + sig[:, None] * rng.standard_normal(truth.shape)
+            cov = np.eye(3) * float(np.mean(sig**2))
+            # cooperative: the points another vehicle sees at the same instant
+            coop = []
+            for other in viewers:
+                if other == first:
+                    continue
+                common = vis_all[other, j][0][k][mask]
+                if common.sum() >= 2:
+                    coop.append(other)
+                    break
             if coop:
-                other = coop[0]
-                cs = np.stack([c0[k], vis_all[other, j][1][k]])
-                d = truth[:, None, :] - cs[None]
+                sel = np.flatnonzero(common)
+                cs = np.stack([c0[k], vis_all[coop[0], j][1][k]])
+                tp = truth[sel]
+                d = tp[:, None, :] - cs[None]
                 d = d / np.linalg.norm(d, axis=-1, keepdims=True)
                 d = d + sigma_b * rng.standard_normal(d.shape)
-                cn = cs[None] + cams.gps_noise * rng.standard_normal((len(truth), 2, 3))
+                cn = cs[None] + cams.gps_noise * rng.standard_normal((len(tp), 2, 3))
                 tri = triangulate(
                     jnp.asarray(cn),
                     jnp.asarray(d),
                     position_sigma=max(cams.gps_noise, 1e-6),
                     bearing_sigma=max(sigma_b, 1e-9),
                 )
-                est = np.asarray(tri.estimate)
+                est[sel] = np.asarray(tri.estimate)
                 cov = np.mean(np.asarray(tri.covariance), 0)
-            else:
-                rng_m = np.linalg.norm(truth - c0[k], axis=-1)
-                sig = cams.gps_noise + rng_m * sigma_b
-                est = truth + sig[:, None] * rng.standard_normal(truth.shape)
-                cov = np.eye(3) * float(np.mean(sig**2))
             if dim == 2:
                 est = est[:, :2]
             from ._describe import describe_obstacle
