@@ -264,6 +264,10 @@ def test_cli_writes_result_and_exit_codes(tmp_path, flight, capsys):
     v = d["vehicles"][0]
     assert v["length"] < 39.27 and v["bending_energy"] < 0.522
     assert {e["kind"] for e in d["events"]} >= {"detected", "replanned", "cleared"}
+    again = ["avoid", "avoid-table-6-1", "--out", str(tmp_path), "--no-figures"]
+    capsys.readouterr()
+    assert main(again) == 2  # an earlier run's result.json is kept
+    assert "use --force to overwrite" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text(
         (builtin_scenario("avoid-table-6-1").to_toml()).replace(

@@ -1,7 +1,8 @@
 """The ``phjax avoid`` verb: fly a scenario with pop-up obstacles, replan, report.
 
 ``phjax avoid SCENARIO --out DIR [--method curvature|thesis|gradient]
-[--initial plan|hermite] [--seed N] [--precision 32|64] [--no-figures] [--gif]``
+[--initial plan|hermite] [--seed N] [--precision 32|64] [--no-figures] [--gif]
+[--force]``
 
 Writes ``DIR/result.json`` (the planner's vehicle schema for the whole flown path
 of each vehicle, plus ``events``), ``DIR/paths.png`` (paths, obstacles, detection
@@ -9,7 +10,7 @@ points) and ``DIR/curvature.png`` (curvature profiles with the bound).
 
 Exit status: 0 when every replan is certified and every flown path clears the
 obstacles, 1 otherwise (the result is still written), 2 on bad input (one line
-on stderr, no traceback).
+on stderr, no traceback; an earlier run's files are kept unless ``--force``).
 """
 
 from __future__ import annotations
@@ -46,6 +47,9 @@ def _configure(parser):
     parser.add_argument("--precision", choices=("32", "64"), default="64")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--gif", action="store_true", help="also write flight.gif")
+    parser.add_argument(
+        "--force", action="store_true", help="overwrite an earlier run's files"
+    )
     parser.set_defaults(func=run_avoid)
     return parser
 
@@ -60,11 +64,6 @@ def add_avoid_parser(subparsers):
         "input.",
     )
     return _configure(p)
-
-
-def _error(msg) -> int:
-    print(f"phjax avoid: error: {' '.join(str(msg).splitlines())}", file=sys.stderr)
-    return EXIT_BAD_INPUT
 
 
 def _num(x):
@@ -136,50 +135,45 @@ def result_dict(scenario, res, method) -> dict:
 
 
 def run_avoid(args) -> int:
-    """Run ``phjax avoid`` for parsed ``args``; returns the exit status."""
+    """Run ``phjax avoid`` for parsed ``args``; returns the exit status
+    (errors raise; ``phjax.cli`` turns them into one line and exit 2)."""
     import jax
+
+    from .._io import prepare_out_dir
+    from ..planning import load_scenario, parse_cameras
+    from ._simulate import parse_popups
 
     if args.precision == "64":
         jax.config.update("jax_enable_x64", True)
-    from ..planning import ScenarioError, load_scenario, parse_cameras
-    from ._simulate import parse_popups
-
-    try:
-        scenario = load_scenario(args.scenario)
-        parse_popups(
-            scenario.sections.get("popups"),
-            scenario.dimension,
-            source=str(args.scenario),
-        )
-        parse_cameras(scenario.sections.get("cameras"), source=str(args.scenario))
-    except ScenarioError as e:
-        return _error(str(e))
-    out = os.fspath(args.out)
-    try:
-        os.makedirs(out, exist_ok=True)
-    except OSError as e:
-        return _error(f"{out}: cannot create the output folder: {e.strerror or e}")
-    if not os.access(out, os.W_OK):
-        return _error(f"{out}: the output folder is not writable")
+    scenario = load_scenario(args.scenario)  # ScenarioError: one line, exit 2
+    parse_popups(
+        scenario.sections.get("popups"), scenario.dimension, source=str(args.scenario)
+    )
+    parse_cameras(scenario.sections.get("cameras"), source=str(args.scenario))
+    names = ["result.json"]
+    if not args.no_figures:
+        names += ["paths.png", "curvature.png"] + (["flight.gif"] if args.gif else [])
+    out = prepare_out_dir(args.out, names, force=getattr(args, "force", False))
     from ._simulate import simulate_flight
 
     initial = "hermite" if args.initial == "hermite" else None
     res = simulate_flight(scenario, method=args.method, initial=initial, seed=args.seed)
     d = result_dict(scenario, res, args.method)
-    path = os.path.join(out, "result.json")
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        json.dump(d, f, indent=2, allow_nan=False)
-        f.write("\n")
-    os.replace(tmp, path)
+    from .._io import atomic_write_text, print_error
+
+    path = atomic_write_text(
+        os.path.join(out, "result.json"),
+        json.dumps(d, indent=2, allow_nan=False) + "\n",
+    )
     if not args.no_figures:
         try:
             from ._plots import save_figures
 
             save_figures(scenario, res, out, gif=args.gif)
         except Exception as e:  # a figure must never hide the written result
-            msg = " ".join(f"{type(e).__name__}: {e}".splitlines())
-            print(f"phjax avoid: warning: figures not written: {msg}", file=sys.stderr)
+            print_error(
+                "avoid", f"figures not written: {type(e).__name__}: {e}", kind="warning"
+            )
     status = "FEASIBLE" if res.feasible else "INFEASIBLE"
     print(f"{scenario.name}: {status} ({args.method}, {len(res.replans)} replans)")
     for v in d["vehicles"]:
@@ -201,9 +195,11 @@ def run_avoid(args) -> int:
 
 def main(argv=None) -> int:
     """``phjax avoid`` stand-alone (argv without the ``avoid`` word)."""
+    from .._io import run_verb
+
     parser = _configure(argparse.ArgumentParser(prog="phjax avoid"))
     args = parser.parse_args(argv)
-    return args.func(args)
+    return run_verb("avoid", args.func, args, debug=False)
 
 
 if __name__ == "__main__":

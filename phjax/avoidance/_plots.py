@@ -25,6 +25,7 @@ def save_figures(scenario, res, out, *, gif=False):
     import matplotlib.pyplot as plt
 
     from .. import curvature, evaluate
+    from .._io import save_figure
     from ._simulate import parse_popups
 
     t = jnp.linspace(0.0, 1.0, 200)
@@ -52,7 +53,7 @@ def save_figures(scenario, res, out, *, gif=False):
     ax.set_aspect("equal")
     ax.legend(loc="best")
     ax.set_title("flown paths, pop-ups (red), descriptions (dashed), detections (^)")
-    fig.savefig(os.path.join(out, "paths.png"), dpi=110)
+    save_figure(fig, os.path.join(out, "paths.png"), dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for name, path, v in zip(res.names, res.flown, scenario.vehicles, strict=False):
@@ -67,7 +68,7 @@ def save_figures(scenario, res, out, *, gif=False):
     ax.set_ylabel("curvature [1/m]")
     ax.legend(loc="best")
     fig.tight_layout()
-    fig.savefig(os.path.join(out, "curvature.png"), dpi=110)
+    save_figure(fig, os.path.join(out, "curvature.png"), dpi=110)
     plt.close(fig)
     if gif:
         from matplotlib.animation import FuncAnimation, PillowWriter
