@@ -632,7 +632,7 @@ def _project_equalities(x, equality, steps=6):
     """Gauss–Newton minimum-norm steps onto ``equality(x) = 0``."""
     z, unravel = ravel_pytree(x)
     h = lambda y: equality(unravel(y))  # noqa: E731
-    eye_eps = 1e-12
+    eye_eps = 1e-12 if jnp.finfo(z.dtype).eps < 1e-10 else 1e-6
 
     def body(_, y):
         r = h(y)
@@ -666,10 +666,12 @@ def _lm_solve(terms, x0, cfg):
         return jnp.where(jnp.isfinite(c), c, jnp.inf)
 
     n = z0.shape[0]
+    single = jnp.finfo(dtype).eps > 1e-10
+    # float32: a smaller final penalty and a damping floor keep J^T J solvable
+    p_end = jnp.minimum(cfg.penalty_end, 1e4) if single else cfg.penalty_end
+    lam_min = 1e-4 if single else 1e-9
     rhos = jnp.exp(
-        jnp.linspace(
-            jnp.log(cfg.penalty_start), jnp.log(cfg.penalty_end), cfg.num_steps
-        )
+        jnp.linspace(jnp.log(cfg.penalty_start), jnp.log(p_end), cfg.num_steps)
     ).astype(dtype)
     damp = jnp.asarray([0.2, 5.0], dtype)
 
@@ -694,7 +696,7 @@ def _lm_solve(terms, x0, cfg):
         better = cs[i] < c0
         z2 = jnp.where(better, zs[i], z)
         lam2 = jnp.where(better, lam * damp[i] * 0.5, lam * 10.0)
-        lam2 = jnp.clip(lam2, 1e-9, 1e9)
+        lam2 = jnp.clip(lam2, lam_min, 1e9)
         return (z2, lam2), None
 
     (z, _), _ = jax.lax.scan(step, (z0, jnp.asarray(1e-2, dtype)), rhos)
