@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenarios_parser(sub)
     add_experiments_parser(sub)
     add_bench_parser(sub)
+    try:
+        from .avoidance._cli import add_avoid_parser
+    except ImportError:  # avoidance not installed in this build
+        add_avoid_parser = None
+    if add_avoid_parser is not None:
+        add_avoid_parser(sub)
     return p
 
 
