@@ -39,9 +39,10 @@ speed = 10.0
 name = "solo"
 start = { position = [0.0, 0.0], heading_deg = 0.0 }
 goal = { position = [30.0, 10.0], heading_deg = 30.0 }
+""" + _FAR + """
 [options]
 max_segments = 1
-""" + _FAR
+"""
 
 # Turning radius 200 m, goal 5 m ahead facing back, inside a closed room 1000 m
 # long and 12 m wide: no path with that curvature bound turns around in it, so
