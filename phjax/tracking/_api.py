@@ -1,0 +1,420 @@
+"""``track_target``, ``tune_tracking``, :class:`TrackingResult` and the metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import tempfile
+
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import optax
+
+from ..planning._scenario import Scenario
+from ._config import TrackingConfig, parse_tracking, tracking_problem
+from ._loop import METHODS, ChaseParams, TrackingProblem, run_episodes
+
+__all__ = ["PRESETS", "TrackingResult", "preset_params", "save_tracking_result",
+           "track_target", "tune_tracking"]
+
+#: Named chasing-parameter presets. ``"thesis"``: the thesis' rule (end pose =
+#: estimate at the UAV's altitude, heading = start heading). ``"tuned"``: the
+#: result of ``tune_tracking(builtin "tracking-known", runs=8, steps=120,
+#: iterations=40)`` (see ``experiments/ch7_tracking.py``), shipped as the default
+#: of ``method="gradient"``.
+PRESETS = {
+    "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
+                   mag_floor=3.0, end_length=2.0),
+    "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
+                  mag_floor=3.0, end_length=2.0),
+}
+
+
+def preset_params(method: str, cfg: TrackingConfig, dtype=None) -> ChaseParams:
+    """Default :class:`ChaseParams` of a method (``"orbit"`` uses the thesis'
+    magnitudes and the scenario's ``standoff_m``)."""
+    name = "tuned" if method == "gradient" else "thesis"
+    return ChaseParams.create(**PRESETS[name], orbit_radius=cfg.standoff_m, dtype=dtype)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingResult:
+    """Monte-Carlo tracking runs (host NumPy arrays, leading ``(run, time)`` axes).
+
+    Attributes:
+        scenario, method: names; names: the UAVs; params: the chasing parameters.
+        times: ``(T,)`` acquisition times [s].
+        truth, estimate: ``(R, T, 6)`` target state and filter mean (after update).
+        covariance: ``(R, T, 6, 6)``; visible: ``(R, T, N)`` detections;
+        fix: ``(R, T)`` 0 none, 1 single-camera ground fix, 2 triangulated.
+        positions: ``(R, T, N, 3)`` UAV positions at the acquisitions.
+        pieces: ``(R, T, N, 4, 6, 3)`` control points of the pieces flown in each
+            interval, ``piece_mask`` ``(R, T, N, 4)``: the UAVs' flown paths.
+        steps: per-step scalars of every run (errors, NEES, coverage, margins).
+        metrics: the summary (``coverage_one``, ``coverage_two``, ``rmse_m``,
+            ``convergence_time_s``, ``nees_mean``, ``min_separation``,
+            ``max_comm_distance``, ``feasible`` and more; see :func:`summarise`).
+    """
+
+    scenario: str
+    method: str
+    names: tuple
+    params: dict
+    times: np.ndarray
+    truth: np.ndarray
+    estimate: np.ndarray
+    covariance: np.ndarray
+    visible: np.ndarray
+    fix: np.ndarray
+    positions: np.ndarray
+    pieces: np.ndarray
+    piece_mask: np.ndarray
+    steps: dict
+    metrics: dict
+    vehicles: tuple = ()
+
+    def to_dict(self, run: int = 0) -> dict:
+        """``result.json``: run ``run``'s flown paths in the planner's vehicle
+        schema plus the Monte-Carlo ``metrics``."""
+        return {
+            "scenario": self.scenario, "method": self.method, "dimension": 3,
+            "feasible": bool(self.metrics["feasible"]), "params": self.params,
+            "runs": int(self.truth.shape[0]), "vehicles": list(self.vehicles),
+            "metrics": {k: _num(v) for k, v in self.metrics.items()},
+        }
+
+
+def _num(x):
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, dict):
+        return {k: _num(v) for k, v in x.items()}
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def save_tracking_result(result: TrackingResult, path) -> str:
+    """Write ``result.to_dict()`` as JSON atomically; returns the path."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
+    fd, tmp = tempfile.mkstemp(prefix=".result-", suffix=".json", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+# ----------------------------------------------------------------- certification
+
+
+def _lift(cp2, alt):
+    z = np.broadcast_to(alt, cp2.shape[:-1])[..., None]
+    return np.concatenate([cp2, z], -1)
+
+
+def _curvature_np(cp):
+    """Signed curvature at t = 0 and t = 1 of planar control points (NumPy)."""
+    d0, dd0 = 5 * (cp[..., 1, :] - cp[..., 0, :]), 20 * (cp[..., 2, :] - 2 * cp[
+        ..., 1, :] + cp[..., 0, :])
+    d1, dd1 = 5 * (cp[..., 5, :] - cp[..., 4, :]), 20 * (cp[..., 5, :] - 2 * cp[
+        ..., 4, :] + cp[..., 3, :])
+
+    def k(d, dd):
+        n = np.sum(d * d, -1)
+        return (d[..., 0] * dd[..., 1] - d[..., 1] * dd[..., 0]) / np.maximum(
+            n, 1e-300) ** 1.5
+    return k(d0, dd0), k(d1, dd1)
+
+
+def _certify(pieces, starts, mask):
+    """Exact max |κ| per UAV, bending energy, length, max curvature jump at joints."""
+    from ..geometry import PHQuintic, bending_energy, max_curvature
+    from ..geometry._curve import control_points_from_preimage
+
+    cp = np.asarray(control_points_from_preimage(jnp.asarray(starts), jnp.asarray(
+        pieces)))
+    R, T, N = mask.shape[:3]
+    flat_pre = jnp.asarray(pieces).reshape(-1, 3, 2)
+    flat_cp = jnp.asarray(cp).reshape(-1, 6, 2)
+    m = np.asarray(mask).reshape(-1)
+    curve = PHQuintic(flat_cp, flat_pre)
+    L = np.asarray(jnp.mean(jnp.asarray(_speed(flat_pre)), -1))
+    ok = m & (L > 1e-9)
+    kmax = np.where(ok, np.asarray(max_curvature(curve)), 0.0).reshape(R, T, N, 4)
+    energy = np.where(ok, np.nan_to_num(np.asarray(bending_energy(curve))), 0.0)
+    energy = energy.reshape(R, T, N, 4)
+    ok = ok.reshape(R, T, N, 4)
+    # joints between consecutive flown pieces of a UAV (time-major order)
+    k0, k1 = _curvature_np(cp)  # (R, T, N, 4)
+    order = np.moveaxis(ok, 2, 1).reshape(R, N, T * 4)
+    ks = np.moveaxis(k0, 2, 1).reshape(R, N, T * 4)
+    ke = np.moveaxis(k1, 2, 1).reshape(R, N, T * 4)
+    jump = np.zeros((R, N))
+    for r in range(R):  # host-side bookkeeping over the recorded runs
+        for i in range(N):
+            idx = np.flatnonzero(order[r, i])
+            if idx.size > 1:
+                jump[r, i] = np.max(np.abs(ks[r, i, idx[1:]] - ke[r, i, idx[:-1]]))
+    return kmax.max(axis=(1, 3)), energy.sum(axis=(1, 3)), jump, cp, ok
+
+
+def _speed(pre):
+    from ..geometry._curve import speed_coefficients
+
+    return speed_coefficients(pre)
+
+
+# ---------------------------------------------------------------------- metrics
+
+
+def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
+              kmax_exact=None, jumps=None) -> dict:
+    """The issue's metric keys from per-step arrays ``(R, T, ...)``."""
+    dt = float(problem.dt)
+    T = steps["err2"].shape[1]
+    times = np.arange(T) * dt
+    alive = steps["alive"]
+    n_vis = steps["n_vis"]
+    err = np.sqrt(steps["err2"])
+    settle = times >= cfg.settle_s
+    conv = []
+    for e in err:  # per run: the first time after which the error stays small
+        bad = np.flatnonzero(e > cfg.converge_m)
+        if bad.size == 0:
+            conv.append(0.0)
+        elif bad[-1] == T - 1:
+            conv.append(math.inf)
+        else:
+            conv.append(times[bad[-1] + 1])
+    conv = np.asarray(conv)
+    kmax = np.asarray(problem.max_curvature)
+    flown_k = steps["kappa_flown"].max(axis=1) if kmax_exact is None else kmax_exact
+    target_speed = float(problem.target.speed)
+    comm_viol = int(np.sum(steps["max_comm"] > float(problem.comm_range)))
+    fail = np.asarray(problem.fail_time)
+    out = {
+        "coverage_one": float(np.mean(n_vis >= 1)),
+        "coverage_two": float(np.mean(n_vis >= 2)),
+        "rmse_m": float(np.sqrt(np.mean(steps["err2"][:, settle]))),
+        "convergence_time_s": float(np.mean(conv)) if np.all(np.isfinite(conv))
+        else math.inf,
+        "converged_runs": float(np.mean(np.isfinite(conv))),
+        "nees_mean": float(np.mean(steps["nees"][:, settle])),
+        "min_separation": float(np.min(steps["min_sep"])),
+        "max_comm_distance": float(np.max(steps["max_comm"])),
+        "comm_violations": comm_viol,
+        "max_curvature": float(np.max(flown_k)),
+        "curvature_margin": float(np.min(kmax[None, :] - flown_k)),
+        "torsion_margin": float(np.min(np.asarray(problem.max_torsion))),
+        "speed_margin": float(np.min(np.asarray(problem.speed)) - target_speed),
+        "comm_margin": float(problem.comm_range) - float(np.max(steps["max_comm"])),
+        "length_per_time": float(np.mean(np.asarray(problem.speed))),
+        "planned_length_per_s": float(np.sum(steps["plan_length"] * steps["extended"])
+                                      / (steps["err2"].shape[0] * T * dt
+                                         * len(kmax))),
+        "extensions_per_s": float(np.mean(steps["extended"]) / dt),
+        "curvature_jump": float(np.max(steps["jump"]) if jumps is None
+                                else np.max(jumps)),
+        "short_plans": int(np.sum(steps["short"])),
+        "fix_rate": float(np.mean(steps["fix"] > 0)),
+    }
+    if np.isfinite(fail).any():
+        tf = float(np.min(fail))
+        before, after = times < tf, times >= tf
+        for label, sel in (("before_failure", before), ("after_failure", after)):
+            if sel.any():
+                out[f"coverage_one_{label}"] = float(np.mean(n_vis[:, sel] >= 1))
+                out[f"coverage_two_{label}"] = float(np.mean(n_vis[:, sel] >= 2))
+                s2 = sel & settle
+                if s2.any():
+                    out[f"rmse_m_{label}"] = float(np.sqrt(np.mean(
+                        steps["err2"][:, s2])))
+    out["feasible"] = bool(
+        out["curvature_margin"] >= 0 and out["torsion_margin"] >= 0
+        and out["min_separation"] >= 0 and comm_viol == 0 and out["speed_margin"] > 0
+        and out["curvature_jump"] <= 1e-6)
+    return out
+
+
+# ------------------------------------------------------------------------- API
+
+
+def _keys(key, runs):
+    return jr.split(key, runs)
+
+
+def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
+                 key=None, params: ChaseParams | None = None, steps: int | None = None,
+                 interval_s: float | None = None, record: bool = True,
+                 certify: bool = True) -> TrackingResult:
+    """Track the scenario's target with its UAVs: Monte-Carlo closed-loop runs.
+
+    Args:
+        scenario: a 3D :class:`~phjax.Scenario` with ``[target]`` (and optional
+            ``[tracking]``, ``[cameras]``) sections.
+        method: ``"gradient"`` (the shipped tuned preset, or ``params``),
+            ``"thesis"`` or ``"orbit"``.
+        runs: Monte-Carlo runs (target manoeuvres, noise, prior).
+        key: PRNG key (default: ``[tracking] seed``).
+        params: chasing parameters (e.g. from :func:`tune_tracking`).
+        steps, interval_s: override the number of acquisitions / the interval.
+        record, certify: keep per-step states and flown paths; exact curvature
+            certification of the flown pieces.
+
+    Returns:
+        :class:`TrackingResult`.
+
+    Raises:
+        ScenarioError: invalid sections; ValueError: bad ``method`` or ``runs``.
+    """
+    if method not in METHODS:
+        raise ValueError(f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ValueError(f"`runs` must be a positive integer, got {runs!r}")
+    cfg = parse_tracking(scenario)
+    problem = tracking_problem(scenario, cfg, num_steps=steps, interval_s=interval_s)
+    if interval_s is not None:
+        cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
+    if params is None:
+        params = preset_params(method, cfg)
+    key = jr.PRNGKey(cfg.seed) if key is None else key
+    out = run_episodes(problem, params, _keys(key, runs), method=method, record=record)
+    out = {k: np.asarray(v) for k, v in out.items()}
+    alt = np.asarray(problem.altitude)
+    vehicles, kmax_exact, jumps = [], None, None
+    pieces3 = np.zeros((runs, problem.num_steps, problem.num_agents, 4, 6, 3))
+    pmask = np.zeros((runs, problem.num_steps, problem.num_agents, 4), bool)
+    if record:
+        if certify:
+            kmax_exact, energy, jumps, cp, ok = _certify(
+                out["pieces"], out["piece_starts"], out["piece_mask"])
+            pmask = ok
+        else:
+            from ..geometry._curve import control_points_from_preimage
+
+            cp = np.asarray(control_points_from_preimage(
+                jnp.asarray(out["piece_starts"]), jnp.asarray(out["pieces"])))
+            pmask = out["piece_mask"]
+            energy = np.zeros((runs, problem.num_agents))
+        pieces3 = _lift(cp, alt[None, None, :, None, None])
+        speeds = np.asarray(problem.speed)
+        for i, veh in enumerate(scenario.vehicles):
+            sel = np.flatnonzero(pmask[0, :, i].reshape(-1))
+            segs = pieces3[0, :, i].reshape(-1, 6, 3)[sel]
+            flown_t = float(np.sum(out["alive"][0, :, i])) * float(problem.dt)
+            vehicles.append({
+                "name": veh.name,
+                "segments": [{"control_points": s.tolist()} for s in segs],
+                "length": speeds[i] * flown_t,
+                "bending_energy": float(energy[0, i]),
+                "max_curvature": float(kmax_exact[0, i]) if kmax_exact is not None
+                else float(out["kappa_flown"][0, :, i].max()),
+                "max_torsion": 0.0, "min_clearance": None, "shape": "chasing-chain",
+                "curvature_jump": float(jumps[0, i]) if jumps is not None else None,
+            })
+    metrics = summarise(out, problem, cfg, kmax_exact, jumps)
+    T = problem.num_steps
+    z = lambda *s: np.zeros((runs, T) + s)  # noqa: E731
+    return TrackingResult(
+        scenario=scenario.name, method=method, names=scenario.vehicle_names,
+        params=params.to_dict(), times=np.arange(T) * float(problem.dt),
+        truth=out.get("truth", z(6)), estimate=out.get("mean", z(6)),
+        covariance=out.get("cov", z(6, 6)),
+        visible=out.get("visible", np.zeros((runs, T, problem.num_agents), bool)),
+        fix=out["fix"], positions=out.get("position", z(problem.num_agents, 3)),
+        pieces=pieces3, piece_mask=pmask,
+        steps={k: out[k] for k in ("err2", "nees", "n_vis", "fix", "min_sep",
+                                   "max_comm", "kappa_flown", "jump", "alive")},
+        metrics=metrics, vehicles=tuple(vehicles))
+
+
+# ---------------------------------------------------------------------- tuning
+
+_TUNED = ("lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
+          "end_length")
+_LOG = ("mag_gain", "mag_floor", "end_length")
+
+
+def _to_raw(params: ChaseParams):
+    return {k: jnp.log(getattr(params, k)) if k in _LOG else getattr(params, k)
+            for k in _TUNED}
+
+
+def _from_raw(raw, base: ChaseParams) -> ChaseParams:
+    vals = {k: jnp.exp(v) if k in _LOG else v for k, v in raw.items()}
+    return dataclasses.replace(base, **vals)
+
+
+def tuning_objective(params: ChaseParams, problem: TrackingProblem, keys, *,
+                     settle_steps: int = 0, method: str = "gradient"):
+    """Smooth objective of the tuned rule (lower is better), batched over ``keys``.
+
+    ``−E[p_two] − ½ E[p_one] + E[|p̂ − p|²]/σ² + E[κ penalty] + E[separation and
+    communication penalties]``: the soft two- and one-camera coverage from the
+    soft field of view, the estimation (triangulation + filter) error in units of
+    ``σ = 1 m``, and the bounds as softplus penalties (SPEC §1.5-§1.6).
+    """
+    out = run_episodes(problem, params, keys, method=method, record=False)
+    err = jnp.mean(out["err2"][:, settle_steps:])
+    return (-jnp.mean(out["soft_two"]) - 0.5 * jnp.mean(out["soft_one"])
+            + 0.01 * err + 0.1 * jnp.mean(out["curv_pen"])
+            + 0.1 * jnp.mean(out["sep_pen"]) + 0.1 * jnp.mean(out["comm_pen"]))
+
+
+def tune_tracking(scenario: Scenario, *, runs: int = 4, steps: int = 60, key=None,
+                  iterations: int = 20, learning_rate: float = 0.05,
+                  init: ChaseParams | None = None):
+    """Tune the chasing parameters with optax (Adam) through the closed loop.
+
+    Gradients flow through the scanned loop (soft field of view, triangulation,
+    Kalman filter, G² extensions, flight), averaged over ``runs`` Monte-Carlo
+    episodes of ``steps`` acquisitions with common random numbers (fixed keys).
+    Tuned: lead time, look gain, heading gain and (log) magnitude gain, floor
+    and end length.
+
+    Returns:
+        ``(params, history)``: the best :class:`ChaseParams` seen and the
+        objective per iteration ``(iterations + 1,)`` (the last entry is the
+        objective at the returned parameters).
+    """
+    cfg = parse_tracking(scenario)
+    problem = tracking_problem(scenario, cfg, num_steps=steps)
+    base = preset_params("gradient", cfg) if init is None else init
+    key = jr.PRNGKey(cfg.seed) if key is None else key
+    keys = _keys(key, runs)
+    settle = min(steps - 1, int(cfg.settle_s / cfg.interval_s))
+
+    @jax.jit
+    def value_and_grad(raw):
+        return jax.value_and_grad(lambda r: tuning_objective(
+            _from_raw(r, base), problem, keys, settle_steps=settle))(raw)
+
+    opt = optax.adam(learning_rate)
+    raw = _to_raw(base)
+    state = opt.init(raw)
+    history, best, best_v = [], raw, math.inf
+    for _ in range(iterations):  # optimiser steps: host loop around one compiled step
+        v, g = value_and_grad(raw)
+        v = float(v)
+        history.append(v)
+        if v < best_v:
+            best, best_v = raw, v
+        g = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x), g)
+        upd, state = opt.update(g, state, raw)
+        raw = optax.apply_updates(raw, upd)
+    v, _ = value_and_grad(raw)
+    if float(v) < best_v:
+        best, best_v = raw, float(v)
+    history.append(best_v)
+    return _from_raw(best, base), np.asarray(history)

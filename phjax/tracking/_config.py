@@ -1,0 +1,246 @@
+"""The ``[target]`` and ``[tracking]`` scenario sections and their arrays.
+
+::
+
+    [target]
+    model = "turn"            # straight | turn | waypoints | random
+    start = [0.0, 0.0]        # ground position [m] (not for waypoints)
+    heading_deg = 20.0        # initial heading [deg] (east = 0, counter-clockwise)
+    speed = 4.0               # ground speed [m/s], below every UAV's airspeed
+    turn_rate_deg = 2.0       # turn: rate; random: largest rate [deg/s]
+    switch_rate = 0.2         # random: manoeuvre changes per second
+    waypoints = [[0, 0], [80, 0], [80, 60]]   # waypoints: the route [m]
+    loop = true               # waypoints: the route closes on itself
+    domain = [-150, -150, 150, 150]           # known domain [xmin, ymin, xmax, ymax]
+                                              # (absent: unknown domain)
+
+    [tracking]
+    duration_s = 120.0        # mission length [s]
+    interval_s = 0.5          # acquisition interval [s] (default: [cameras])
+    comm_range_m = 400.0      # communication range R_c [m]
+    ground_z = 0.0            # flat ground height [m]
+    accel_psd = 0.05          # filter's CWNA intensity [m^2/s^3]
+    init_sigma_m = 10.0       # prior position std [m] (the target is cued)
+    init_velocity_sigma = 5.0 # prior velocity std [m/s]
+    settle_s = 20.0           # RMSE is taken over t >= settle_s
+    converge_m = 1.0          # convergence: error below this for good [m]
+    standoff_m = 30.0         # orbit radius of the "orbit" method [m]
+    seed = 0                  # Monte-Carlo seed
+    failures = [{ vehicle = "UAV2", time_s = 60.0 }]
+
+The UAVs are the scenario's ``[[vehicles]]`` (dimension 3): the start pose gives
+position, altitude (constant in flight) and heading (its horizontal part);
+``speed`` is the airspeed; ``goal`` is not used by tracking.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+
+from ..planning._cameras import CameraConfig, parse_cameras
+from ..planning._scenario import Scenario, ScenarioError, _Ctx
+from ._loop import TrackingProblem
+from ._target import MOTION_KINDS, TargetModel
+
+__all__ = ["TrackingConfig", "parse_tracking", "tracking_problem"]
+
+_TARGET_KEYS = ("model", "start", "heading_deg", "speed", "turn_rate_deg",
+                "switch_rate", "waypoints", "loop", "domain")
+_TRACKING_KEYS = ("duration_s", "interval_s", "comm_range_m", "ground_z", "accel_psd",
+                  "init_sigma_m", "init_velocity_sigma", "settle_s", "converge_m",
+                  "standoff_m", "seed", "failures")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingConfig:
+    """Host-side settings of a tracking scenario (parsed and validated)."""
+
+    target: dict
+    duration_s: float = 120.0
+    interval_s: float = 0.5
+    comm_range_m: float = 400.0
+    ground_z: float = 0.0
+    accel_psd: float = 0.05
+    init_sigma_m: float = 10.0
+    init_velocity_sigma: float = 5.0
+    settle_s: float = 20.0
+    converge_m: float = 1.0
+    standoff_m: float = 30.0
+    seed: int = 0
+    failures: tuple = ()
+    cameras: CameraConfig = dataclasses.field(default_factory=CameraConfig)
+
+    @property
+    def num_steps(self) -> int:
+        return max(1, int(round(self.duration_s / self.interval_s)))
+
+
+def _parse_target(ctx: _Ctx, data) -> dict:
+    if data is None:
+        ctx.fail("target", "missing section: a tracking scenario needs [target]")
+    data = ctx.table("target", data)
+    ctx.keys("target", data, _TARGET_KEYS, required=("model", "speed"))
+    kind = data["model"]
+    if kind not in MOTION_KINDS:
+        ctx.fail("target.model", f"expected one of {', '.join(MOTION_KINDS)}, got "
+                 f"{kind!r}")
+    out = {"kind": kind, "speed": ctx.number("target.speed", data["speed"],
+                                             positive=True)}
+    if kind == "waypoints":
+        if "waypoints" not in data:
+            ctx.fail("target.waypoints", "missing required key for model 'waypoints'")
+        wp = data["waypoints"]
+        if not isinstance(wp, (list, tuple)) or len(wp) < 2:
+            ctx.fail("target.waypoints", "expected an array of at least 2 [x, y] points")
+        pts = [ctx.vector(f"target.waypoints[{i}]", w, 2) for i, w in enumerate(wp)]
+        for i in range(1, len(pts)):
+            if pts[i] == pts[i - 1]:
+                ctx.fail(f"target.waypoints[{i}]", "repeats the previous waypoint")
+        out["waypoints"] = pts
+        out["loop"] = ctx.boolean("target.loop", data.get("loop", True))
+        out["start"] = pts[0]
+    else:
+        for key in ("waypoints", "loop"):
+            if key in data:
+                ctx.fail(f"target.{key}", "only used by model 'waypoints'")
+        out["start"] = ctx.vector("target.start", data.get("start", [0.0, 0.0]), 2)
+    out["heading"] = math.radians(ctx.number("target.heading_deg",
+                                             data.get("heading_deg", 0.0)))
+    if "turn_rate_deg" in data and kind not in ("turn", "random"):
+        ctx.fail("target.turn_rate_deg", "only used by models 'turn' and 'random'")
+    rate = ctx.number("target.turn_rate_deg", data.get("turn_rate_deg", 0.0))
+    if kind == "random" and rate < 0:
+        ctx.fail("target.turn_rate_deg", f"must be >= 0 for 'random', got {rate!r}")
+    out["turn_rate"] = math.radians(rate)
+    if "switch_rate" in data and kind != "random":
+        ctx.fail("target.switch_rate", "only used by model 'random'")
+    out["switch_rate"] = ctx.number("target.switch_rate", data.get("switch_rate", 0.2),
+                                    positive=True)
+    if "domain" in data:
+        dom = ctx.vector("target.domain", data["domain"], 4)
+        if not (dom[0] < dom[2] and dom[1] < dom[3]):
+            ctx.fail("target.domain", f"expected [xmin, ymin, xmax, ymax] with min < max, "
+                     f"got {list(dom)}")
+        pts = out.get("waypoints", [out["start"]])
+        for i, q in enumerate(pts):
+            if not (dom[0] <= q[0] <= dom[2] and dom[1] <= q[1] <= dom[3]):
+                where = "target.start" if "waypoints" not in out else \
+                    f"target.waypoints[{i}]"
+                ctx.fail(where, f"{list(q)} lies outside target.domain {list(dom)}")
+        out["domain"] = dom
+    return out
+
+
+def parse_tracking(scenario: Scenario) -> TrackingConfig:
+    """Validate a scenario's ``[target]``, ``[tracking]`` and ``[cameras]`` sections.
+
+    Raises:
+        ScenarioError: one line ``"<scenario>: <section>.<key>: <problem>"``.
+    """
+    source = scenario.name
+    ctx = _Ctx(source)
+    if scenario.dimension != 3:
+        ctx.fail("dimension", "tracking needs a 3D scenario (UAV altitudes), got "
+                 f"{scenario.dimension}")
+    cams = parse_cameras(scenario.sections.get("cameras"), source=source)
+    target = _parse_target(ctx, scenario.sections.get("target"))
+    data = ctx.table("tracking", scenario.sections.get("tracking", {}))
+    ctx.keys("tracking", data, _TRACKING_KEYS)
+    kw = {}
+    for key in ("duration_s", "interval_s", "comm_range_m", "accel_psd",
+                "init_sigma_m", "init_velocity_sigma", "converge_m", "standoff_m"):
+        if key in data:
+            kw[key] = ctx.number(f"tracking.{key}", data[key], positive=True)
+    if "interval_s" not in kw:
+        kw["interval_s"] = cams.interval_s
+    for key in ("ground_z", "settle_s"):
+        if key in data:
+            kw[key] = ctx.number(f"tracking.{key}", data[key])
+    if kw.get("settle_s", 0.0) < 0:
+        ctx.fail("tracking.settle_s", f"must be >= 0, got {data['settle_s']!r}")
+    duration = kw.get("duration_s", TrackingConfig.duration_s)
+    if kw["interval_s"] > duration:
+        ctx.fail("tracking.interval_s", f"must not exceed duration_s = {duration!r}, "
+                 f"got {kw['interval_s']!r}")
+    if kw.get("settle_s", 0.0) >= duration:
+        ctx.fail("tracking.settle_s", f"must be less than duration_s = {duration!r}")
+    if "seed" in data:
+        kw["seed"] = ctx.integer("tracking.seed", data["seed"], minimum=0,
+                                 maximum=2**31 - 1)
+    names = scenario.vehicle_names
+    fails = data.get("failures", [])
+    if not isinstance(fails, (list, tuple)):
+        ctx.fail("tracking.failures", "expected an array of { vehicle, time_s } tables")
+    parsed = []
+    for i, f in enumerate(fails):
+        field = f"tracking.failures[{i}]"
+        f = ctx.table(field, f)
+        ctx.keys(field, f, ("vehicle", "time_s"), required=("vehicle", "time_s"))
+        v = ctx.string(f"{field}.vehicle", f["vehicle"])
+        if v not in names:
+            ctx.fail(f"{field}.vehicle", f"unknown vehicle {v!r} (vehicles: "
+                     f"{', '.join(names)})")
+        t = ctx.number(f"{field}.time_s", f["time_s"])
+        if t < 0:
+            ctx.fail(f"{field}.time_s", f"must be >= 0, got {t!r}")
+        parsed.append((v, t))
+    kw["failures"] = tuple(parsed)
+    for i, veh in enumerate(scenario.vehicles):
+        if not veh.speed > target["speed"]:
+            ctx.fail(f"vehicles[{i}].speed", f"airspeed {veh.speed!r} m/s must exceed "
+                     f"the target speed {target['speed']!r} m/s")
+        d = veh.start.direction
+        if math.hypot(d[0], d[1]) < 1e-6:
+            ctx.fail(f"vehicles[{i}].start.direction", "must have a horizontal part")
+        ground = kw.get("ground_z", 0.0)
+        if veh.start.position[2] <= ground:
+            ctx.fail(f"vehicles[{i}].start.position",
+                     f"altitude {veh.start.position[2]!r} m must be above the ground "
+                     f"z = {ground!r} m")
+    return TrackingConfig(target=target, cameras=cams, **kw)
+
+
+def target_model(cfg: TrackingConfig, dtype=None) -> TargetModel:
+    t = cfg.target
+    return TargetModel.create(
+        t["kind"], start=t["start"], heading=t["heading"], speed=t["speed"],
+        turn_rate=t["turn_rate"], waypoints=t.get("waypoints"),
+        domain=t.get("domain"), switch_rate=t["switch_rate"], loop=t.get("loop", True),
+        dtype=dtype)
+
+
+def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
+                     num_steps: int | None = None, interval_s: float | None = None,
+                     dtype=None) -> TrackingProblem:
+    """The fixed-shape :class:`TrackingProblem` of a scenario."""
+    cfg = parse_tracking(scenario) if cfg is None else cfg
+    if interval_s is not None:
+        cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
+    dt = jnp.result_type(float) if dtype is None else dtype
+    vs = scenario.vehicles
+    a = lambda x: jnp.asarray(x, dt)  # noqa: E731
+    heads = [math.atan2(v.start.direction[1], v.start.direction[0]) for v in vs]
+    fail = {name: t for name, t in cfg.failures}
+    cams = cfg.cameras
+    return TrackingProblem(
+        start=a([v.start.position[:2] for v in vs]), heading=a(heads),
+        altitude=a([v.start.position[2] for v in vs]), speed=a([v.speed for v in vs]),
+        max_curvature=a([v.max_curvature for v in vs]),
+        max_torsion=a([v.max_torsion for v in vs]),
+        safety_radius=a([v.safety_radius for v in vs]),
+        fail_time=a([fail.get(v.name, math.inf) for v in vs]),
+        camera=cams.camera(dt), tilt=a(math.radians(cams.tilt_deg)),
+        pixel_sigma=a(cams.pixel_noise), gps_sigma=a(cams.gps_noise),
+        dt=a(cfg.interval_s), comm_range=a(cfg.comm_range_m), ground_z=a(cfg.ground_z),
+        accel_psd=a(cfg.accel_psd), init_sigma=a(cfg.init_sigma_m),
+        init_velocity_sigma=a(cfg.init_velocity_sigma), soft_tau=a(0.05),
+        target=target_model(cfg, dt),
+        num_steps=int(num_steps) if num_steps is not None else
+        max(1, int(round(cfg.duration_s / cfg.interval_s))),
+        frame=cams.frame)
+
+
+_ = ScenarioError

@@ -1,0 +1,398 @@
+"""The closed tracking loop (thesis ch. 7) as one ``lax.scan`` over acquisitions.
+
+One scan step is one acquisition at ``t_k = k Δt`` for every UAV at once:
+
+1. the target moves (:mod:`._target`); each live UAV's camera, mounted on the
+   path frame at its current pose (exact RMF of a level path ``[t, ẑ×t, ẑ]``, or
+   the thesis' Frenet frame, whose normal flips with the turn direction), looks
+   for it: frustum and detection range (:func:`phjax.in_field_of_view`), pixel
+   noise on the projection, GPS noise on the camera centre;
+2. two or more detections: weighted least-squares triangulation with its
+   covariance and gates (:func:`phjax.triangulate`); exactly one usable
+   detection: the bearing ray is intersected with the known flat ground
+   ``z = ground_z`` (the thesis' DEM route, first-order covariance); none: the
+   filter only predicts;
+3. the constant-velocity Kalman filter predicts and updates (Joseph form,
+   masked, :func:`phjax.kalman_update`);
+4. each UAV plans an extension of two PH quintics through an intermediate pose
+   from its current pose, curvature continuous (:mod:`._chase`), with the goal
+   rule of the method, and flies ``V Δt`` of it (receding horizon: the unflown
+   rest is replaced at the next acquisition, so every flown joint is a G² join).
+
+Everything is fixed-shape and masked (a failed UAV stays in the arrays and is
+masked out of detections, coverage, separation and communication from its
+failure time on); ``jax.vmap`` over Monte-Carlo runs (keys) lifts the episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+
+from .._numerics import safe_div, safe_norm
+from ..perception._camera import (
+    PinholeCamera,
+    _bearing,
+    _fov,
+    _project,
+    camera_pose_from_frame,
+)
+from ..perception._coverage import coverage_probability
+from ..perception._kalman import constant_velocity_model, kalman_predict, kalman_update
+from ..perception._triangulation import _triangulate
+from ._chase import (
+    flown_pieces,
+    g2_extension,
+    heading_vector,
+    plan_end,
+    plan_pose,
+    segment_lengths,
+)
+from ._target import TargetModel, target_init, target_state, target_step
+
+__all__ = ["METHODS", "ChaseParams", "TrackingProblem", "run_episodes"]
+
+#: Chasing methods: the thesis' rule, the stand-off orbit, the tuned rule.
+METHODS = ("thesis", "orbit", "gradient")
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
+                 "end_length", "orbit_radius"],
+    meta_fields=[],
+)
+@dataclasses.dataclass(frozen=True)
+class ChaseParams:
+    """Chasing parameters (all ``()`` arrays; the gradient method tunes them).
+
+    The intermediate pose of an extension is ``m = a − look_gain · ℓ h(ψm)`` with
+    the aim point ``a = p̂ + lead_time · v̂`` (KF estimate), ``ℓ`` the ground
+    distance from the UAV to the point its optical axis hits, and
+    ``ψm = ψ + heading_gain · wrap(bearing(p → a) − ψ)``; the end pose is
+    ``m + end_length · V Δt · h(ψm)`` with heading ``ψm``. Nominal derivative
+    magnitudes are ``mag_gain · max(chord, mag_floor / κ_max)``. The thesis'
+    rule is ``lead_time = look_gain = heading_gain = 0`` (end pose = estimate at
+    the UAV's altitude, heading = start heading). ``orbit_radius`` [m] is the
+    stand-off radius of the ``"orbit"`` method.
+    """
+
+    lead_time: jax.Array
+    look_gain: jax.Array
+    heading_gain: jax.Array
+    mag_gain: jax.Array
+    mag_floor: jax.Array
+    end_length: jax.Array
+    orbit_radius: jax.Array
+
+    @classmethod
+    def create(cls, *, lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
+               mag_floor=3.0, end_length=2.0, orbit_radius=30.0, dtype=None):
+        dt = jnp.result_type(float) if dtype is None else dtype
+        vals = dict(lead_time=lead_time, look_gain=look_gain, heading_gain=heading_gain,
+                    mag_gain=mag_gain, mag_floor=mag_floor, end_length=end_length,
+                    orbit_radius=orbit_radius)
+        return cls(**{k: jnp.asarray(v, dt) for k, v in vals.items()})
+
+    def to_dict(self) -> dict:
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["start", "heading", "altitude", "speed", "max_curvature",
+                 "max_torsion", "safety_radius", "fail_time", "camera", "tilt",
+                 "pixel_sigma", "gps_sigma", "dt", "comm_range", "ground_z",
+                 "accel_psd", "init_sigma", "init_velocity_sigma", "soft_tau",
+                 "target"],
+    meta_fields=["num_steps", "frame", "newton_iters"],
+)
+@dataclasses.dataclass(frozen=True)
+class TrackingProblem:
+    """Fixed-shape arrays of one tracking scenario (``agent`` axis ``N``).
+
+    Attributes:
+        start: UAV start positions ``(N, 2)`` [m]; heading ``(N,)`` [rad];
+            altitude ``(N,)`` [m] (constant in flight).
+        speed: airspeeds ``(N,)`` [m/s]; max_curvature, max_torsion ``(N,)``
+            [1/m]; safety_radius ``(N,)`` [m].
+        fail_time: ``(N,)`` [s] time each UAV drops out (``inf``: never).
+        camera: the shared :class:`~phjax.PinholeCamera`; tilt [rad] ``()``.
+        pixel_sigma [px], gps_sigma [m]: noise standard deviations ``()``.
+        dt: acquisition interval [s]; comm_range ``R_c`` [m]; ground_z [m].
+        accel_psd: CWNA intensity of the filter [m²/s³]; init_sigma,
+            init_velocity_sigma: prior std of position [m] and velocity [m/s].
+        soft_tau: smoothing width of the soft field of view (tuning only).
+        target: :class:`TargetModel`.
+        num_steps: acquisitions per episode (static); frame: ``"rmf"`` or
+            ``"frenet"`` (static); newton_iters: G² solve steps (static).
+    """
+
+    start: jax.Array
+    heading: jax.Array
+    altitude: jax.Array
+    speed: jax.Array
+    max_curvature: jax.Array
+    max_torsion: jax.Array
+    safety_radius: jax.Array
+    fail_time: jax.Array
+    camera: PinholeCamera
+    tilt: jax.Array
+    pixel_sigma: jax.Array
+    gps_sigma: jax.Array
+    dt: jax.Array
+    comm_range: jax.Array
+    ground_z: jax.Array
+    accel_psd: jax.Array
+    init_sigma: jax.Array
+    init_velocity_sigma: jax.Array
+    soft_tau: jax.Array
+    target: TargetModel
+    num_steps: int = 100
+    frame: str = "rmf"
+    newton_iters: int = 8
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.start.shape[0])
+
+    def replace(self, **kw) -> TrackingProblem:
+        return dataclasses.replace(self, **kw)
+
+
+def _wrap(a):
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def _path_frame(psi, kappa, frame):
+    """``F = [t u w]`` of a level path: RMF ``[t, ẑ×t, ẑ]`` or Frenet ``[t, n, b]``."""
+    t = jnp.stack([jnp.cos(psi), jnp.sin(psi), jnp.zeros_like(psi)], -1)
+    left = jnp.stack([-jnp.sin(psi), jnp.cos(psi), jnp.zeros_like(psi)], -1)
+    up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], psi.dtype), t.shape)
+    if frame == "frenet":
+        s = jnp.where(kappa < 0, -1.0, 1.0)[..., None]  # κ = 0: the RMF
+        left, up = s * left, s * up
+    return jnp.stack([t, left, up], -1)
+
+
+def _ground_fix(c, d, ground_z, sp2, sb2):
+    """Intersection of the ray ``c + λ d`` with ``z = ground_z`` and its covariance."""
+    dt = c.dtype
+    dz = d[2]
+    ok = dz < -0.05
+    dzs = jnp.where(ok, dz, -1.0)
+    lam = (ground_z - c[2]) / dzs
+    q = c + lam * d
+    ez = jnp.asarray([0.0, 0.0, 1.0], dt)
+    A = jnp.eye(3, dtype=dt) - jnp.outer(d, ez) / dzs  # dq/dc
+    P = jnp.eye(3, dtype=dt) - jnp.outer(d, d)
+    cov = sp2 * A @ A.T + sb2 * lam**2 * A @ P @ A.T
+    cov = 0.5 * (cov + cov.T) + jnp.diag(jnp.asarray([1e-6, 1e-6, 1e-2], dt))
+    return q, cov, ok & (lam > 0)
+
+
+def _orbit_goal(params, aim, vel, p, V, horizon):
+    """Two poses ahead on the Lyapunov guidance vector field around ``aim``."""
+    R = params.orbit_radius
+
+    def field(r):
+        rho2 = jnp.sum(r * r)
+        rho = jnp.sqrt(rho2 + 1e-12)
+        u = -(rho2 - R * R) * r / rho + 2.0 * R * jnp.stack([-r[1], r[0]])
+        return u / (rho2 + R * R)
+
+    def sub(x, _):
+        return x + (horizon / 8.0) * V * field(x), None
+
+    x0 = p - aim
+    xm, _ = jax.lax.scan(sub, x0, None, length=4)
+    xe, _ = jax.lax.scan(sub, xm, None, length=4)
+    vm = V * field(xm) + vel
+    ve = V * field(xe) + vel
+    m = xm + aim + vel * 0.5 * horizon
+    e = xe + aim + vel * horizon
+    return m, jnp.arctan2(vm[1], vm[0]), e, jnp.arctan2(ve[1], ve[0])
+
+
+def _goal(method, params, est, p, psi, V, alt, dt, kmax, look):
+    """Intermediate and end pose plus nominal magnitudes for one UAV."""
+    aim = est[:2] + params.lead_time * est[3:5]
+    floor = params.mag_floor / kmax
+    D = params.end_length * V * dt
+    if method == "orbit":
+        m, psim, e, psie = _orbit_goal(params, aim, est[3:5], p, V, 2.0 * D / V)
+    else:
+        diff = aim - p
+        bearing = jnp.arctan2(diff[1], diff[0])
+        psim = psi + params.heading_gain * _wrap(bearing - psi)
+        m = aim - params.look_gain * look * heading_vector(psim)
+        psie = psim
+        e = m + D * heading_vector(psim)
+    chord = safe_norm(m - p)
+    chord2 = safe_norm(e - m)
+    g = params.mag_gain
+    lam = jnp.stack([g * jnp.maximum(chord, floor), g * jnp.maximum(chord, floor),
+                     jnp.maximum(chord2, floor)])
+    return m, psim, e, psie, lam
+
+
+def _piece_curvature(pre, nodes):
+    """Signed curvature of planar segments ``(..., 3, 2)`` at ``nodes`` ``(M,)``."""
+    t = nodes
+    u = 1.0 - t
+    w0, w1, w2 = (pre[..., j, None, :] for j in range(3))
+    w = (u * u)[:, None] * w0 + (2 * u * t)[:, None] * w1 + (t * t)[:, None] * w2
+    dw = 2.0 * (u[:, None] * (w1 - w0) + t[:, None] * (w2 - w1))
+    n2 = jnp.sum(w * w, -1)
+    return safe_div(2.0 * (w[..., 0] * dw[..., 1] - w[..., 1] * dw[..., 0]), n2 * n2)
+
+
+def _pairs(c, alive, rs):
+    n = c.shape[0]
+    diff = c[:, None, :] - c[None, :, :]
+    dist = safe_norm(diff)
+    pair = jnp.triu(jnp.ones((n, n), bool), 1) & alive[:, None] & alive[None, :]
+    need = rs[:, None] + rs[None, :]
+    big = jnp.asarray(1e9, c.dtype)
+    min_sep = jnp.min(jnp.where(pair, dist - need, big))
+    max_d = jnp.max(jnp.where(pair, dist, 0.0))
+    return dist, pair, need, min_sep, max_d
+
+
+def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
+             record: bool):
+    pb = problem
+    dt_ = pb.start.dtype
+    N = pb.num_agents
+    F, Q = constant_velocity_model(pb.dt, accel_psd=pb.accel_psd)
+    cam = pb.camera
+    fx = cam.K[0, 0]
+    sp2 = jnp.broadcast_to(pb.gps_sigma**2, (N,))
+    sb2 = jnp.broadcast_to((pb.pixel_sigma / fx) ** 2, (N,))
+    look = (pb.altitude - pb.ground_z) / jnp.tan(jnp.maximum(pb.tilt, 1e-3))
+    nodes = jnp.linspace(0.0, 1.0, 9, dtype=dt_)
+    zr = jnp.asarray(10.0, dt_)
+
+    k_target, k_prior, k_loop = jr.split(key, 3)
+    tstate = target_init(pb.target, k_target)
+    e0 = jr.normal(k_prior, (2,), dt_) * pb.init_sigma
+    x0 = jnp.concatenate([pb.target.start + e0, pb.ground_z[None],
+                          jnp.zeros(3, dt_)])
+    var = jnp.stack([pb.init_sigma**2, pb.init_sigma**2, jnp.asarray(1.0, dt_)])
+    P0 = jnp.diag(jnp.concatenate([var, jnp.broadcast_to(
+        pb.init_velocity_sigma**2, (3,))]))
+    def extend(p, psi, kappa, est):
+        """A new extension from the poses ``(p, ψ, κ)`` ``(N, ...)`` to the goals."""
+        goal = functools.partial(_goal, method, params, est)
+        m, psim, e, psie, lam = jax.vmap(goal)(p, psi, pb.speed, pb.altitude,
+                                               jnp.broadcast_to(pb.dt, (N,)),
+                                               pb.max_curvature, look)
+        ext = functools.partial(g2_extension, iters=pb.newton_iters)
+        return jax.vmap(ext)(p, psi, kappa, m, psim, e, psie, lam)
+
+    pre0, st0, _ = extend(pb.start, pb.heading, jnp.zeros(N, dt_), x0)
+    carry0 = (pre0, st0, jnp.zeros(N, dt_), x0, P0, tstate, k_loop)
+    step_len = pb.speed * pb.dt
+
+    def body(carry, k):
+        pre, starts, s, x, P, ts, key = carry
+        p, psi, kappa = jax.vmap(plan_pose)(pre, starts, s)
+        t = k * pb.dt
+        tpos, tvel = target_state(pb.target, ts, t)
+        truth = jnp.concatenate([tpos, tvel])
+        alive = t < pb.fail_time
+        c = jnp.concatenate([p, pb.altitude[:, None]], -1)  # (N, 3)
+        R = camera_pose_from_frame(_path_frame(psi, kappa, pb.frame), pb.tilt)
+        X = jnp.broadcast_to(tpos, c.shape)
+        vis = _fov(cam, R, c, X, pb.soft_tau, zr, soft=False) & alive
+        soft = _fov(cam, R, c, X, pb.soft_tau, zr, soft=True) * alive
+        uv, _, _ = _project(cam, R, c, X)
+        key, k1, k2 = jr.split(key, 3)
+        uv_n = uv + pb.pixel_sigma * jr.normal(k1, uv.shape, dt_)
+        d = _bearing(cam.K, R, uv_n)
+        c_hat = c + pb.gps_sigma * jr.normal(k2, c.shape, dt_)
+        tri = _triangulate(c_hat, d, vis, sp2, sb2, jnp.asarray(1e3, dt_),
+                           jnp.asarray(1e4, dt_), weighted=True)
+        n_vis = jnp.sum(vis.astype(jnp.int32))
+        i1 = jnp.argmax(vis)
+        q1, R1, ok1 = _ground_fix(c_hat[i1], d[i1], pb.ground_z, sp2[i1], sb2[i1])
+        use_tri = tri.valid
+        use_one = (n_vis >= 1) & ~use_tri & ok1
+        z = jnp.where(use_tri, tri.estimate, q1)
+        Rz = jnp.where(use_tri, tri.covariance, R1)
+        xp, Pp = kalman_predict(x, P, F, Q)
+        first = k == 0
+        xp = jnp.where(first, x, xp)
+        Pp = jnp.where(first, P, Pp)
+        x, P, _, _, _ = kalman_update(xp, Pp, z, Rz, mask=use_tri | use_one)
+        err = x - truth
+
+        # plan: extend from the plan's end pose when it runs out during this step
+        pe, psie, kape = jax.vmap(plan_end)(pre, starts)
+        pre_n, st_n, jumps = extend(pe, psie, kape, x)
+        total = jnp.sum(segment_lengths(pre), -1)
+        s_new = s + step_len
+        need = s_new > total
+        old = jax.vmap(flown_pieces)(pre, starts, s, jnp.minimum(s_new, total))
+        rest = jnp.where(need, s_new - total, 0.0)
+        new = jax.vmap(flown_pieces)(pre_n, st_n, jnp.zeros_like(rest), rest)
+        pieces = jnp.concatenate([old[0], new[0]], 1)  # (N, 4, 3, 2)
+        pstarts = jnp.concatenate([old[1], new[1]], 1)
+        pmask = jnp.concatenate([old[2], new[2] & need[:, None]], 1)
+        short = need & (rest > jnp.sum(segment_lengths(pre_n), -1))
+        pre2 = jnp.where(need[:, None, None, None], pre_n, pre)
+        st2 = jnp.where(need[:, None, None], st_n, starts)
+        s2 = jnp.where(need, rest, s_new)
+
+        kap = _piece_curvature(pieces, nodes)  # (N, 4, M)
+        kap_abs = jnp.where(pmask[..., None], jnp.abs(kap), 0.0)
+        kmax_flown = jnp.max(kap_abs, (-1, -2))
+        kref = pb.max_curvature[:, None, None]
+        curv_excess = jnp.sum(jax.nn.softplus((kap_abs - kref) / (0.05 * kref))
+                              * pmask[..., None], (-1, -2))
+
+        dist, pair, need_sep, min_sep, max_d = _pairs(c, alive, pb.safety_radius)
+        sep_pen = jnp.sum(jnp.where(pair, jax.nn.softplus(need_sep - dist), 0.0))
+        comm_pen = jnp.sum(jnp.where(pair, jax.nn.softplus(dist - pb.comm_range), 0.0))
+        p_one = 1.0 - jnp.prod(1.0 - soft)
+        p_two = coverage_probability(soft, 2) if N >= 2 else jnp.zeros((), dt_)
+        Lc = jnp.linalg.cholesky(P)
+        y = jax.scipy.linalg.solve_triangular(Lc, err, lower=True)
+        out = dict(
+            err2=jnp.sum(err[:3] ** 2), nees=jnp.sum(y * y), n_vis=n_vis,
+            alive=alive, fix=jnp.where(use_tri, 2, jnp.where(use_one, 1, 0)),
+            min_sep=min_sep, max_comm=max_d, kappa_flown=kmax_flown,
+            jump=jnp.max(jnp.abs(jumps), -1) * (need & alive), short=short & alive,
+            extended=need & alive, plan_length=jnp.sum(segment_lengths(pre_n), -1),
+            soft_one=p_one, soft_two=p_two, curv_pen=jnp.sum(curv_excess * alive),
+            sep_pen=sep_pen, comm_pen=comm_pen, trace_pos=jnp.trace(P[:3, :3]),
+        )
+        if record:
+            out.update(truth=truth, mean=x, cov=P, visible=vis, position=c,
+                       heading=psi, pieces=pieces, piece_starts=pstarts,
+                       piece_mask=pmask & alive[:, None])
+        carry = (pre2, st2, s2, x, P, target_step(pb.target, ts, pb.dt), key)
+        return carry, out
+
+    ks = jnp.arange(pb.num_steps, dtype=dt_)
+    _, outs = jax.lax.scan(body, carry0, ks)
+    return outs
+
+
+@functools.partial(jax.jit, static_argnames=("method", "record"))
+def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
+                 method: str = "gradient", record: bool = False):
+    """Monte-Carlo episodes: ``jax.vmap`` of the scanned loop over ``keys`` ``(R, 2)``.
+
+    Returns:
+        dict of per-step arrays with leading ``(R, T)`` axes (see the module doc);
+        ``record=True`` adds truth, estimates, covariances, detections, UAV
+        positions and the flown pieces.
+    """
+    if method not in METHODS:
+        raise ValueError(f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
+    return jax.vmap(lambda k: _episode(problem, params, k, method, record))(keys)
