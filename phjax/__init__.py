@@ -107,4 +107,12 @@ from .planning import sample_dubins as sample_dubins
 from .planning import save_result as save_result
 from .planning import stack_problems as stack_problems
 
+# -- tracking (thesis ch. 7) --
+from .tracking import ChaseParams as ChaseParams
+from .tracking import TargetModel as TargetModel
+from .tracking import TrackingResult as TrackingResult
+from .tracking import simulate_target as simulate_target
+from .tracking import track_target as track_target
+from .tracking import tune_tracking as tune_tracking
+
 __version__ = "0.1.0"

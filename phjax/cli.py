@@ -40,6 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
         add_plan_parser = None
     if add_plan_parser is not None:
         add_plan_parser(sub)
+    try:
+        from .tracking._cli import add_track_parser
+    except ImportError:  # tracking not installed in this build
+        add_track_parser = None
+    if add_track_parser is not None:
+        add_track_parser(sub)
     return p
 
 

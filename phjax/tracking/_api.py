@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -51,7 +52,8 @@ class TrackingResult:
         truth, estimate: ``(R, T, 6)`` target state and filter mean (after update).
         covariance: ``(R, T, 6, 6)``; visible: ``(R, T, N)`` detections;
         fix: ``(R, T)`` 0 none, 1 single-camera ground fix, 2 triangulated.
-        positions: ``(R, T, N, 3)`` UAV positions at the acquisitions.
+        positions: ``(R, T, N, 3)`` UAV positions at the acquisitions;
+            headings ``(R, T, N)`` [rad].
         pieces: ``(R, T, N, 4, 6, 3)`` control points of the pieces flown in each
             interval, ``piece_mask`` ``(R, T, N, 4)``: the UAVs' flown paths.
         steps: per-step scalars of every run (errors, NEES, coverage, margins).
@@ -75,6 +77,7 @@ class TrackingResult:
     piece_mask: np.ndarray
     steps: dict
     metrics: dict
+    headings: np.ndarray | None = None
     vehicles: tuple = ()
 
     def to_dict(self, run: int = 0) -> dict:
@@ -131,9 +134,9 @@ def _curvature_np(cp):
         ..., 4, :] + cp[..., 3, :])
 
     def k(d, dd):
-        n = np.sum(d * d, -1)
-        return (d[..., 0] * dd[..., 1] - d[..., 1] * dd[..., 0]) / np.maximum(
-            n, 1e-300) ** 1.5
+        n = np.sum(d * d, -1) ** 1.5
+        num = d[..., 0] * dd[..., 1] - d[..., 1] * dd[..., 0]
+        return np.divide(num, n, out=np.zeros_like(num), where=n > 0)
     return k(d0, dd0), k(d1, dd1)
 
 
@@ -188,6 +191,8 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
     n_vis = steps["n_vis"]
     err = np.sqrt(steps["err2"])
     settle = times >= cfg.settle_s
+    if not settle.any():  # a horizon shorter than settle_s: the second half
+        settle = times >= times[T // 2]
     conv = []
     for e in err:  # per run: the first time after which the error stays small
         bad = np.flatnonzero(e > cfg.converge_m)
@@ -336,7 +341,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         pieces=pieces3, piece_mask=pmask,
         steps={k: out[k] for k in ("err2", "nees", "n_vis", "fix", "min_sep",
                                    "max_comm", "kappa_flown", "jump", "alive")},
-        metrics=metrics, vehicles=tuple(vehicles))
+        metrics=metrics, headings=out.get("heading"), vehicles=tuple(vehicles))
 
 
 # ---------------------------------------------------------------------- tuning
@@ -372,6 +377,12 @@ def tuning_objective(params: ChaseParams, problem: TrackingProblem, keys, *,
             + 0.1 * jnp.mean(out["sep_pen"]) + 0.1 * jnp.mean(out["comm_pen"]))
 
 
+@functools.partial(jax.jit, static_argnums=4)
+def _value_and_grad(raw, base, problem, keys, settle):
+    return jax.value_and_grad(lambda r: tuning_objective(
+        _from_raw(r, base), problem, keys, settle_steps=settle))(raw)
+
+
 def tune_tracking(scenario: Scenario, *, runs: int = 4, steps: int = 60, key=None,
                   iterations: int = 20, learning_rate: float = 0.05,
                   init: ChaseParams | None = None):
@@ -395,10 +406,8 @@ def tune_tracking(scenario: Scenario, *, runs: int = 4, steps: int = 60, key=Non
     keys = _keys(key, runs)
     settle = min(steps - 1, int(cfg.settle_s / cfg.interval_s))
 
-    @jax.jit
     def value_and_grad(raw):
-        return jax.value_and_grad(lambda r: tuning_objective(
-            _from_raw(r, base), problem, keys, settle_steps=settle))(raw)
+        return _value_and_grad(raw, base, problem, keys, settle)
 
     opt = optax.adam(learning_rate)
     raw = _to_raw(base)

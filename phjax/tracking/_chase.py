@@ -17,8 +17,9 @@ Curvature continuity needs two equations,
 solved for ``log λ`` by damped minimum-norm Gauss–Newton (Levenberg–Marquardt)
 steps from the nominal magnitudes, the branch of each segment (the sign pair of
 the four planar interpolants) fixed at the nominal by minimum bending energy
-(:func:`phjax.select_min_energy`'s criterion). End curvatures come from the
-control points exactly (:func:`phjax.planning._costs.end_curvature_vectors`).
+(:func:`phjax.select_min_energy`'s criterion). End curvatures come exactly
+from the preimage, ``κ(0) = 4 Im(w̄0 w1)/|w0|⁴`` (the values of
+:func:`phjax.planning._costs.end_curvature_vectors`, at a smaller compile).
 The remaining curvature jump (the residual) is returned and reported.
 
 **Flight.** A UAV flies its plan at constant airspeed: its position after a
@@ -36,7 +37,6 @@ import jax.numpy as jnp
 
 from .._numerics import safe_div, safe_sqrt
 from ..geometry._curve import (
-    PHQuintic,
     _cmul,
     _invert,
     control_points_from_preimage,
@@ -44,7 +44,6 @@ from ..geometry._curve import (
 )
 from ..geometry._differential import energy_fixed
 from ..geometry._hermite import csqrt
-from ..planning._costs import end_curvature_vectors
 
 __all__ = ["flown_pieces", "g2_extension", "heading_vector", "plan_end", "plan_pose",
            "segment_lengths"]
@@ -103,10 +102,18 @@ def _branch(p0, sq0, p1, sq1, lam0, lam1):
     return signs[0], signs[1], root
 
 
-def _end_curvatures(p0, pre):
-    curve = PHQuintic(control_points_from_preimage(p0, pre), pre)
-    k0, k1 = end_curvature_vectors(curve)
-    return k0[..., 0], k1[..., 0]
+def _end_curvatures(pre):
+    """Signed end curvatures from the preimage: ``κ(0) = 4 Im(w̄0 w1)/|w0|⁴``,
+    ``κ(1) = 4 Im(w̄1 w2)/|w2|⁴`` (``r' = w²``, ``r'' = 2 w w'``); equal to
+    :func:`phjax.planning._costs.end_curvature_vectors` of the control points."""
+    w0, w1, w2 = pre[..., 0, :], pre[..., 1, :], pre[..., 2, :]
+
+    def im(a, b):
+        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    n0 = jnp.sum(w0 * w0, -1)
+    n2 = jnp.sum(w2 * w2, -1)
+    return safe_div(4.0 * im(w0, w1), n0 * n0), safe_div(4.0 * im(w1, w2), n2 * n2)
 
 
 def g2_extension(p, psi, kappa, mid, psi_mid, end, psi_end, lam_nominal, *, iters=8,
@@ -151,13 +158,15 @@ def g2_extension(p, psi, kappa, mid, psi_mid, end, psi_end, lam_nominal, *, iter
 
     def residual(x):
         pa, pb, m = build(x)
-        ka0, ka1 = _end_curvatures(p, pa)
-        kb0, _ = _end_curvatures(m, pb)
+        ka0, ka1 = _end_curvatures(pa)
+        kb0, _ = _end_curvatures(pb)
         return jnp.stack([ka0 - kappa, kb0 - ka1]) * scale
 
     def step(x, _):
         r = residual(x)
-        J = jax.jacfwd(residual)(x)  # (2, 6)
+        # the Jacobian is not differentiated: the unrolled steps still converge to
+        # the implicit (minimum-norm) derivative, and reverse mode stays first order
+        J = jax.lax.stop_gradient(jax.jacfwd(residual)(x))  # (2, 6)
         JJ = J @ J.T + damping * jnp.eye(2, dtype=dt)
         dx = -J.T @ jnp.linalg.solve(JJ, r)
         dx = dx * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dx)), 1e-30))
@@ -212,6 +221,15 @@ def _heading_curvature(pre, t):
     n2 = jnp.sum(w * w)
     kappa = safe_div(2.0 * (w[0] * dw[1] - w[1] * dw[0]), n2 * n2)
     return jnp.arctan2(r1[1], r1[0]), kappa
+
+
+def straight_plan(p, psi, length):
+    """A two-segment straight plan of total ``length`` from ``(p, ψ)`` (κ = 0)."""
+    w = jnp.sqrt(0.5 * length)[..., None] * heading_vector(0.5 * psi)
+    pre = jnp.stack([w, w, w], -2)
+    h = heading_vector(psi)
+    starts = jnp.stack([p, p + 0.5 * length[..., None] * h], -2)
+    return jnp.stack([pre, pre], -3), starts
 
 
 def segment_lengths(pre):

@@ -51,6 +51,7 @@ from ._chase import (
     plan_end,
     plan_pose,
     segment_lengths,
+    straight_plan,
 )
 from ._target import TargetModel, target_init, target_state, target_step
 
@@ -154,7 +155,7 @@ class TrackingProblem:
     target: TargetModel
     num_steps: int = 100
     frame: str = "rmf"
-    newton_iters: int = 8
+    newton_iters: int = 10
 
     @property
     def num_agents(self) -> int:
@@ -294,7 +295,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
         ext = functools.partial(g2_extension, iters=pb.newton_iters)
         return jax.vmap(ext)(p, psi, kappa, m, psim, e, psie, lam)
 
-    pre0, st0, _ = extend(pb.start, pb.heading, jnp.zeros(N, dt_), x0)
+    # straight start (κ = 0) of half a step: the first extension is planned at t = 0
+    pre0, st0 = straight_plan(pb.start, pb.heading, 0.5 * pb.speed * pb.dt)
     carry0 = (pre0, st0, jnp.zeros(N, dt_), x0, P0, tstate, k_loop)
     step_len = pb.speed * pb.dt
 
@@ -383,7 +385,6 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
     return outs
 
 
-@functools.partial(jax.jit, static_argnames=("method", "record"))
 def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
                  method: str = "gradient", record: bool = False):
     """Monte-Carlo episodes: ``jax.vmap`` of the scanned loop over ``keys`` ``(R, 2)``.
@@ -395,4 +396,12 @@ def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
     """
     if method not in METHODS:
         raise ValueError(f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
-    return jax.vmap(lambda k: _episode(problem, params, k, method, record))(keys)
+    # "thesis" and "gradient" share one rule (and one compile): only the
+    # parameters differ
+    return _run(problem, params, keys, "orbit" if method == "orbit" else "chase",
+                record)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _run(problem, params, keys, rule, record):
+    return jax.vmap(lambda k: _episode(problem, params, k, rule, record))(keys)

@@ -6,8 +6,8 @@ height function is given). A *known domain* (thesis §7.3.1) is a rectangle the
 target never leaves: when a step would cross its border the heading is mirrored
 (a specular bounce) and the position reflected back inside. An *unknown domain*
 (§7.3.2) has no border. Motion is a unicycle ``ẋ = v h(ψ)``, ``ψ̇ = ω``
-integrated exactly for constant ``ω`` over each step (midpoint heading, exact for
-``ω = 0``); the random model redraws ``ω`` uniformly in ``[-ω_max, ω_max]`` with
+integrated exactly for constant ``ω`` over each step (the chord
+``v Δt sinc(ωΔt/2)`` along the midpoint heading); the random model redraws ``ω`` uniformly in ``[-ω_max, ω_max]`` with
 probability ``switch_rate · Δt`` per step from the run's key.
 """
 
@@ -145,7 +145,8 @@ def target_step(model: TargetModel, state, dt):
         new = model.turn_rate * jr.uniform(k2, (), xy.dtype, -1.0, 1.0)
         omega = jnp.where(switch, new, omega)
     mid = psi + 0.5 * omega * dt
-    xy = xy + model.speed * dt * jnp.stack([jnp.cos(mid), jnp.sin(mid)])
+    chord = model.speed * dt * jnp.sinc(omega * dt / (2 * jnp.pi))  # exact arc chord
+    xy = xy + chord * jnp.stack([jnp.cos(mid), jnp.sin(mid)])
     psi = psi + omega * dt
     if model.bounded:
         lo, hi = model.domain[:2], model.domain[2:]

@@ -1,0 +1,121 @@
+"""The ``phjax track`` verb: load a tracking scenario, run the closed loop, write
+``result.json`` and figures, print a summary.
+
+``phjax track SCENARIO --out DIR [--method thesis|orbit|gradient] [--runs N]
+[--seed N] [--precision 32|64] [--no-figures]``
+
+Exit status as ``phjax plan``: 0 when every constraint holds on the flown paths
+(``metrics.feasible``), 1 when not (the result is still written), 2 on bad input
+(one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+__all__ = ["add_track_parser", "main", "run_track"]
+
+EXIT_FEASIBLE, EXIT_INFEASIBLE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _configure(parser):
+    parser.add_argument("scenario", help="scenario file or a built-in name such as "
+                        "tracking-known")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--method", choices=("gradient", "thesis", "orbit"),
+                        default="gradient", help="chasing rule (default: the tuned "
+                        "preset)")
+    parser.add_argument("--runs", type=int, default=1, help="Monte-Carlo runs")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="seed (default: the scenario's tracking.seed)")
+    parser.add_argument("--precision", choices=("32", "64"), default="64")
+    parser.add_argument("--no-figures", action="store_true", help="result.json only")
+    parser.set_defaults(func=run_track)
+    return parser
+
+
+def add_track_parser(subparsers):
+    """Add the ``track`` sub-command to an ``argparse`` sub-parser collection."""
+    parser = subparsers.add_parser(
+        "track", help="track a ground target with a UAV swarm",
+        description="Run the cooperative tracking loop of a scenario; write "
+        "DIR/result.json and figures. Exit 0 feasible, 1 infeasible, 2 bad input.")
+    return _configure(parser)
+
+
+def _error(msg) -> int:
+    print(f"phjax track: error: {' '.join(str(msg).splitlines())}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _summary(res, path) -> str:
+    m = res.metrics
+    status = "FEASIBLE" if m["feasible"] else "INFEASIBLE"
+    conv = m["convergence_time_s"]
+    return "\n".join([
+        f"{res.scenario}: {status} ({res.method}, {res.truth.shape[0]} run(s), "
+        f"{len(res.times)} acquisitions)",
+        f"  coverage >=1 {m['coverage_one']:.3f}, >=2 {m['coverage_two']:.3f}; "
+        f"RMSE {m['rmse_m']:.3f} m; convergence {conv:.1f} s; NEES {m['nees_mean']:.2f}",
+        f"  max|kappa| {m['max_curvature']:.4f} (margin {m['curvature_margin']:.4g}), "
+        f"curvature jump {m['curvature_jump']:.2g}, min separation "
+        f"{m['min_separation']:.2f} m, max comm distance {m['max_comm_distance']:.1f} m",
+        f"  wrote {path}",
+    ])
+
+
+def run_track(args) -> int:
+    """Run ``phjax track`` for parsed ``args``; returns the exit status."""
+    import jax
+
+    if args.precision == "64":
+        jax.config.update("jax_enable_x64", True)
+    from ..planning._scenario import ScenarioError, load_scenario
+    from ._config import parse_tracking
+
+    try:
+        scenario = load_scenario(args.scenario)
+        cfg = parse_tracking(scenario)
+    except ScenarioError as e:
+        return _error(e)
+    if args.runs < 1:
+        return _error(f"--runs must be at least 1, got {args.runs}")
+    if args.seed is not None and not 0 <= args.seed < 2**31:
+        return _error(f"--seed must lie in [0, 2**31), got {args.seed}")
+    out = os.fspath(args.out)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        return _error(f"{out}: cannot create the output folder: {e.strerror or e}")
+    if not os.access(out, os.W_OK):
+        return _error(f"{out}: the output folder is not writable")
+    import jax.random as jr
+
+    from ._api import save_tracking_result, track_target
+
+    key = None if args.seed is None else jr.PRNGKey(args.seed)
+    res = track_target(scenario, method=args.method, runs=args.runs, key=key)
+    path = save_tracking_result(res, os.path.join(out, "result.json"))
+    if not args.no_figures:
+        try:
+            from ._plots import save_figures
+
+            save_figures(res, out, domain=cfg.target.get("domain"))
+        except Exception as e:  # a figure must never hide the written result
+            msg = " ".join(f"{type(e).__name__}: {e}".splitlines())
+            print(f"phjax track: warning: figures not written: {msg}", file=sys.stderr)
+    print(_summary(res, path))
+    return EXIT_FEASIBLE if res.metrics["feasible"] else EXIT_INFEASIBLE
+
+
+def main(argv=None) -> int:
+    """``phjax track`` on its own (argv without the ``track`` word)."""
+    parser = _configure(argparse.ArgumentParser(prog="phjax track"))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

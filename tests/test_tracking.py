@@ -1,0 +1,294 @@
+"""Tracking (thesis ch. 7): targets, the closed loop, G² extensions, tuning, input.
+
+One tiny shape is shared by every closed-loop test (tracking-known, 2 UAVs,
+16 acquisitions, 2 runs) so that the loop compiles once and its gradient once.
+"""
+
+import copy
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import pytest
+
+from phjax.planning import Scenario, ScenarioError, builtin_scenario
+from phjax.tracking import (
+    ChaseParams,
+    TargetModel,
+    parse_tracking,
+    simulate_target,
+    track_target,
+    tracking_problem,
+    tune_tracking,
+)
+from phjax.tracking._api import _from_raw, _to_raw, _value_and_grad, preset_params
+
+pytestmark = pytest.mark.xdist_group("tracking")
+
+STEPS, RUNS = 16, 2
+SETTLE = STEPS - 1  # tune_tracking's settle index for this shape
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return builtin_scenario("tracking-known")
+
+
+@pytest.fixture(scope="module")
+def noisy(scenario):
+    return track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
+                        key=jr.PRNGKey(1))
+
+
+def _with(scenario, **sections):
+    d = scenario.to_dict()
+    for sec, upd in sections.items():
+        d[sec] = {**d.get(sec, {}), **upd}
+    return Scenario.from_dict(d)
+
+
+# ------------------------------------------------------------------ targets
+
+
+def test_straight_and_turn_targets_match_closed_forms():
+    m = TargetModel.create("straight", start=(1.0, 2.0), heading=0.5, speed=3.0)
+    t, p, v = simulate_target(m, 5, 0.5, jr.PRNGKey(0))
+    want = np.array([1.0, 2.0]) + 3.0 * np.asarray(t)[:, None] * [math.cos(0.5),
+                                                                  math.sin(0.5)]
+    np.testing.assert_allclose(p[:, :2], want, atol=1e-12)
+    np.testing.assert_allclose(p[:, 2], 0.0)
+    w = 0.2
+    m = TargetModel.create("turn", heading=0.0, speed=2.0, turn_rate=w)
+    t, p, _ = simulate_target(m, 6, 0.5, jr.PRNGKey(0))
+    t = np.asarray(t)
+    want = np.stack([np.sin(w * t), 1.0 - np.cos(w * t)], -1) * (2.0 / w)
+    np.testing.assert_allclose(p[:, :2], want, atol=1e-12)
+
+
+def test_known_domain_keeps_the_target_inside():
+    dom = (-5.0, -5.0, 5.0, 5.0)
+    m = TargetModel.create("random", speed=3.0, turn_rate=0.5, domain=dom)
+    _, p, _ = jax.vmap(lambda k: simulate_target(m, 200, 0.5, k))(
+        jr.split(jr.PRNGKey(3), 4))
+    p = np.asarray(p)
+    assert np.all(p[..., 0] >= dom[0]) and np.all(p[..., 0] <= dom[2])
+    assert np.all(p[..., 1] >= dom[1]) and np.all(p[..., 1] <= dom[3])
+
+
+def test_waypoint_route_is_driven_at_speed():
+    m = TargetModel.create("waypoints", waypoints=[[0.0, 0.0], [10.0, 0.0],
+                                                   [10.0, 10.0]], speed=2.0,
+                           loop=False)
+    t, p, v = simulate_target(m, 12, 1.0, jr.PRNGKey(0))
+    np.testing.assert_allclose(p[3, :2], [6.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(p[7, :2], [10.0, 4.0], atol=1e-12)
+    np.testing.assert_allclose(p[11, :2], [10.0, 10.0], atol=1e-12)  # stopped
+    np.testing.assert_allclose(v[11], 0.0)
+
+
+# --------------------------------------------------------------- closed loop
+
+
+def test_estimate_converges_noise_free(scenario):
+    s = _with(scenario, cameras={"pixel_noise": 0.0, "gps_noise": 0.0},
+              tracking={"init_sigma_m": 5.0})
+    res = track_target(s, method="thesis", runs=RUNS, steps=STEPS, key=jr.PRNGKey(1))
+    err = np.linalg.norm(res.estimate[..., :3] - res.truth[..., :3], axis=-1)
+    fixed = res.fix == 2
+    assert fixed.sum() >= STEPS  # both cameras see the target on the approach
+    assert np.all(err[:, 0] > 1.0)  # the prior is off by metres
+    # exact fixes: the filter locks on (only its covariance floor remains)
+    assert np.all(err[fixed] < 1e-3)
+    assert np.all(err[:, -1] < 0.1 * err[:, 0])
+
+
+def _numpy_visible(res, cam, tilt):
+    """Independent NumPy frustum check from positions, headings and truth."""
+    vis = np.zeros(res.visible.shape, bool)
+    K = np.asarray(cam.K)
+    W, H = float(cam.width), float(cam.height)
+    for r in range(res.visible.shape[0]):
+        for k in range(res.visible.shape[1]):
+            for i in range(res.visible.shape[2]):
+                psi = res.headings[r, k, i]
+                t = np.array([math.cos(psi), math.sin(psi), 0.0])
+                u = np.array([-math.sin(psi), math.cos(psi), 0.0])
+                w = np.array([0.0, 0.0, 1.0])
+                opt = math.cos(tilt) * t - math.sin(tilt) * w  # optical axis
+                wp = math.sin(tilt) * t + math.cos(tilt) * w
+                R = np.stack([-u, -wp, opt], -1)  # camera axes in W
+                x = R.T @ (res.truth[r, k, :3] - res.positions[r, k, i])
+                if x[2] <= float(cam.z_min):
+                    continue
+                px = K @ (x / x[2])
+                rng = np.linalg.norm(res.truth[r, k, :3] - res.positions[r, k, i])
+                vis[r, k, i] = (0 <= px[0] <= W and 0 <= px[1] <= H
+                                and rng <= float(cam.max_range))
+    return vis
+
+
+def test_coverage_flags_agree_with_numpy_projection(scenario, noisy):
+    cfg = parse_tracking(scenario)
+    want = _numpy_visible(noisy, cfg.cameras.camera(), math.radians(
+        cfg.cameras.tilt_deg))
+    np.testing.assert_array_equal(noisy.visible, want)
+    assert noisy.visible.any()
+
+
+def test_failed_uav_contributes_no_measurements(scenario):
+    s = _with(scenario, tracking={"failures": [{"vehicle": "UAV2", "time_s": 3.0}]})
+    res = track_target(s, method="thesis", runs=RUNS, steps=STEPS, key=jr.PRNGKey(1))
+    after = res.times >= 3.0
+    assert res.visible[:, ~after, 1].any()  # it saw the target before failing
+    assert not res.visible[:, after, 1].any()
+    assert res.fix[:, after].max() <= 1  # one camera left: no triangulation
+    assert not res.piece_mask[:, after, 1].any()
+    assert "coverage_two_after_failure" in res.metrics
+    assert res.metrics["coverage_two_after_failure"] == 0.0
+
+
+def _end_curvatures(cp):
+    d0 = 5 * (cp[:, 1] - cp[:, 0])
+    dd0 = 20 * (cp[:, 2] - 2 * cp[:, 1] + cp[:, 0])
+    d1 = 5 * (cp[:, 5] - cp[:, 4])
+    dd1 = 20 * (cp[:, 5] - 2 * cp[:, 4] + cp[:, 3])
+    k = lambda d, dd: (d[:, 0] * dd[:, 1] - d[:, 1] * dd[:, 0]) / np.sum(  # noqa: E731
+        d * d, -1) ** 1.5
+    return k(d0, dd0), k(d1, dd1)
+
+
+def test_flown_paths_are_g2_at_every_extension(noisy):
+    for r in range(RUNS):
+        for i in range(2):
+            cp = noisy.pieces[r, :, i][noisy.piece_mask[r, :, i]]  # time order
+            assert len(cp) > STEPS  # pieces of several extensions
+            np.testing.assert_allclose(cp[1:, 0], cp[:-1, 5], atol=1e-9)  # G0
+            t0 = cp[1:, 1] - cp[1:, 0]
+            t1 = cp[:-1, 5] - cp[:-1, 4]
+            cosang = np.sum(t0 * t1, -1) / np.linalg.norm(t0, axis=-1) / \
+                np.linalg.norm(t1, axis=-1)
+            np.testing.assert_allclose(cosang, 1.0, atol=1e-9)  # G1
+            k0, k1 = _end_curvatures(cp[..., :2])
+            jumps = np.abs(k0[1:] - k1[:-1])
+            # G2: every joint inside an extension is exact; at the extension
+            # joints the Gauss-Newton residual is what the loop reports
+            reported = noisy.steps["jump"][r, :, i]
+            assert np.max(jumps) <= np.max(reported) + 1e-9
+            assert np.mean(jumps <= 1e-6) >= 0.85
+    assert noisy.metrics["curvature_jump"] <= np.max(noisy.steps["jump"]) + 1e-9
+
+
+# ------------------------------------------------------------------ tuning
+
+
+@pytest.fixture(scope="module")
+def tuning(scenario):
+    cfg = parse_tracking(scenario)
+    problem = tracking_problem(scenario, cfg, num_steps=STEPS)
+    keys = jr.split(jr.PRNGKey(2), RUNS)
+    base = preset_params("gradient", cfg)
+    return problem, keys, base
+
+
+def test_tuning_gradient_is_finite_and_matches_finite_differences(tuning):
+    problem, keys, base = tuning
+    raw = _to_raw(base)
+    v, g = _value_and_grad(raw, base, problem, keys, SETTLE)
+    leaves = jax.tree_util.tree_leaves(g)
+    assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
+    name = "mag_gain"
+    h = 1e-5
+    up = {**raw, name: raw[name] + h}
+    dn = {**raw, name: raw[name] - h}
+    fd = (float(_value_and_grad(up, base, problem, keys, SETTLE)[0])
+          - float(_value_and_grad(dn, base, problem, keys, SETTLE)[0])) / (2 * h)
+    np.testing.assert_allclose(float(g[name]), fd, rtol=2e-3, atol=1e-6)
+
+
+def test_tune_tracking_improves_its_objective(scenario):
+    params, hist = tune_tracking(scenario, runs=RUNS, steps=STEPS,
+                                 key=jr.PRNGKey(2), iterations=4, learning_rate=0.05)
+    assert isinstance(params, ChaseParams)
+    assert hist.shape == (5,)
+    assert hist[-1] < hist[0]
+
+
+# ------------------------------------------------------------------ input
+
+
+def _mut(scenario, section, value=None, drop=None):
+    d = copy.deepcopy(scenario.to_dict())
+    if drop:
+        d[section].pop(drop)
+    else:
+        d.setdefault(section, {}).update(value)
+    return Scenario.from_dict(d)
+
+
+BAD = [
+    ("target", {"model": "teleport"}, None, "target.model: expected one of"),
+    ("target", {"speed": -1.0}, None, "target.speed: must be positive"),
+    ("target", {"speed": 30.0}, None, "vehicles[0].speed: airspeed 12.0"),
+    ("target", {"bogus": 1}, None, "target.bogus: unknown key"),
+    ("target", {"start": [1.0]}, None, "target.start: expected 2 numbers"),
+    ("target", {"domain": [0, 0, -1, 1]}, None, "target.domain: expected"),
+    ("target", {"domain": [10, 10, 20, 20]}, None, "target.start: [0.0, 0.0] lies"),
+    ("target", {"waypoints": [[0, 0], [1, 1]]}, None, "target.waypoints: only used"),
+    ("target", {"switch_rate": 1.0}, None, "target.switch_rate: only used"),
+    ("target", {"model": "waypoints"}, None, "target.waypoints: missing required"),
+    ("target", None, "speed", "target.speed: missing required key"),
+    ("tracking", {"duration_s": 0}, None, "tracking.duration_s: must be positive"),
+    ("tracking", {"interval_s": 500.0}, None, "tracking.interval_s: must not exceed"),
+    ("tracking", {"settle_s": 500.0}, None, "tracking.settle_s: must be less"),
+    ("tracking", {"comm_range_m": "far"}, None, "tracking.comm_range_m: expected a"),
+    ("tracking", {"seed": -1}, None, "tracking.seed: must be at least 0"),
+    ("tracking", {"failures": [{"vehicle": "UAV9", "time_s": 1.0}]}, None,
+     "tracking.failures[0].vehicle: unknown vehicle 'UAV9'"),
+    ("tracking", {"failures": [{"vehicle": "UAV1", "time_s": -1.0}]}, None,
+     "tracking.failures[0].time_s: must be >= 0"),
+    ("tracking", {"failures": [{"vehicle": "UAV1"}]}, None,
+     "tracking.failures[0].time_s: missing required key"),
+    ("tracking", {"nope": 1}, None, "tracking.nope: unknown key"),
+]
+
+
+@pytest.mark.parametrize("section,value,drop,message", BAD)
+def test_bad_entries_get_one_line_messages(scenario, section, value, drop, message):
+    with pytest.raises(ScenarioError) as info:
+        parse_tracking(_mut(scenario, section, value, drop))
+    text = str(info.value)
+    assert message in text, text
+    assert "\n" not in text
+
+
+def test_bad_camera_entry_and_missing_target(scenario):
+    d = copy.deepcopy(scenario.to_dict())
+    d["cameras"]["tilt_deg"] = 120.0
+    with pytest.raises(ScenarioError, match=r"cameras.tilt_deg: must lie in"):
+        Scenario.from_dict(d)
+    d = copy.deepcopy(scenario.to_dict())
+    del d["target"]
+    with pytest.raises(ScenarioError, match=r"target: missing section"):
+        parse_tracking(Scenario.from_dict(d))
+
+
+def test_cli_bad_input_exits_2(tmp_path, capsys):
+    from phjax.cli import main
+
+    assert main(["track", "no-such-scenario", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "phjax track: error:" in err
+    assert main(["track", "thesis-2d", "--out", str(tmp_path)]) == 2
+
+
+def test_chase_params_are_data_not_static():
+    p = ChaseParams.create(lead_time=1.0)
+    leaves = jax.tree_util.tree_leaves(p)
+    assert len(leaves) == 7
+    assert all(isinstance(x, jnp.ndarray) for x in leaves)
+    raw = _to_raw(p)
+    back = _from_raw(raw, p)
+    np.testing.assert_allclose(float(back.mag_floor), float(p.mag_floor))
