@@ -6,7 +6,8 @@ compile time (``jit(...).lower(...).compile()``), per method rule, with metrics
 only (no recorded paths). Recipe: one jit, a warm-up, ``block_until_ready``, the
 minimum of ``timeit.repeat``.
 
-Usage: ``python experiments/bench_tracking.py [--runs N] [--steps T] [--precision 32|64]``
+Usage: ``python experiments/bench_tracking.py [--runs N] [--steps T]
+[--precision 32|64]``
 """
 
 from __future__ import annotations

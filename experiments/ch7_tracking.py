@@ -41,8 +41,9 @@ def run(quick: bool = False, runs: int = 20, tune: bool = False) -> dict:
     tuned = None
     if tune:
         s = builtin_scenario("tracking-known")
-        tuned, hist = tune_tracking(s, runs=2 if quick else 8, steps=16 if quick else 120,
-                                    key=jr.PRNGKey(7), iterations=3 if quick else 40)
+        tuned, hist = tune_tracking(s, runs=2 if quick else 8,
+                                    steps=16 if quick else 120, key=jr.PRNGKey(7),
+                                    iterations=3 if quick else 40)
         out["tuning"] = {"params": tuned.to_dict(), "history": hist.tolist()}
     for name in names:
         s = builtin_scenario(name)
@@ -81,10 +82,10 @@ def plot(results: dict, out: str = OUT) -> list[str]:
     files = []
     for (name, m), res in results["results"].items():
         dom = parse_tracking(builtin_scenario(name)).target.get("domain")
-        for kind, fn in (("paths", lambda: plot_paths(res, domain=dom)),
-                         ("errors", lambda: plot_errors(res)),
-                         ("coverage", lambda: plot_coverage(res))):
-            ax = fn()
+        for kind, fn, kw in (("paths", plot_paths, {"domain": dom}),
+                             ("errors", plot_errors, {}),
+                             ("coverage", plot_coverage, {})):
+            ax = fn(res, **kw)
             fig = (ax[0] if hasattr(ax, "__len__") else ax).figure
             fig.suptitle(f"{name}, {m}", fontsize=9)
             p = os.path.join(out, f"{name}_{m}_{kind}.png")

@@ -5,7 +5,6 @@ One tiny shape is shared by every closed-loop test (tracking-known, 2 UAVs,
 """
 
 import copy
-import dataclasses
 import math
 
 import jax
@@ -292,3 +291,33 @@ def test_chase_params_are_data_not_static():
     raw = _to_raw(p)
     back = _from_raw(raw, p)
     np.testing.assert_allclose(float(back.mag_floor), float(p.mag_floor))
+
+
+def test_preimage_end_curvatures_match_the_planner_formula():
+    from phjax.geometry import PHQuintic
+    from phjax.geometry._curve import control_points_from_preimage
+    from phjax.planning._costs import end_curvature_vectors
+    from phjax.tracking._chase import _end_curvatures
+
+    pre = jr.normal(jr.PRNGKey(4), (5, 3, 2))
+    curve = PHQuintic(control_points_from_preimage(jnp.zeros(2), pre), pre)
+    k0, k1 = end_curvature_vectors(curve)
+    g0, g1 = _end_curvatures(pre)
+    np.testing.assert_allclose(g0, k0[:, 0], rtol=1e-10)
+    np.testing.assert_allclose(g1, k1[:, 0], rtol=1e-10)
+
+
+def test_ch7_experiment_quick(tmp_path):
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                        "experiments", "ch7_tracking.py")
+    spec = importlib.util.spec_from_file_location("ch7_tracking", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.run(quick=True)
+    assert set(res["table"]) == {f"tracking-known/{m}" for m in mod.METHODS}
+    files = mod.plot(res, str(tmp_path))
+    assert (tmp_path / "table.md").exists()
+    assert all(os.path.exists(f) for f in files)

@@ -187,7 +187,6 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
     dt = float(problem.dt)
     T = steps["err2"].shape[1]
     times = np.arange(T) * dt
-    alive = steps["alive"]
     n_vis = steps["n_vis"]
     err = np.sqrt(steps["err2"])
     settle = times >= cfg.settle_s
@@ -284,7 +283,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         ScenarioError: invalid sections; ValueError: bad ``method`` or ``runs``.
     """
     if method not in METHODS:
-        raise ValueError(f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
+        raise ValueError(
+            f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ValueError(f"`runs` must be a positive integer, got {runs!r}")
     cfg = parse_tracking(scenario)

@@ -62,7 +62,7 @@ def _cdot(a, b):
 
 
 def _preimage(p0, sq0, p1, sq1, lam0, lam1, s2, s1, root_ref):
-    """Preimage ``(3, 2)`` with ``w0 = sqrt(λ0) sqrt(h0)``, ``w2 = s2 sqrt(λ1) sqrt(h1)``.
+    """Preimage ``(3, 2)``: ``w0 = sqrt(λ0) sqrt(h0)``, ``w2 = s2 sqrt(λ1) sqrt(h1)``.
 
     ``sq0``, ``sq1`` are the complex square roots of the unit end tangents; the
     root in ``w1`` is taken on the side of ``root_ref`` (continuity in ``λ``).
@@ -164,9 +164,7 @@ def g2_extension(p, psi, kappa, mid, psi_mid, end, psi_end, lam_nominal, *, iter
 
     def step(x, _):
         r = residual(x)
-        # the Jacobian is not differentiated: the unrolled steps still converge to
-        # the implicit (minimum-norm) derivative, and reverse mode stays first order
-        J = jax.lax.stop_gradient(jax.jacfwd(residual)(x))  # (2, 6)
+        J = jax.jacfwd(residual)(x)  # (2, 6)
         JJ = J @ J.T + damping * jnp.eye(2, dtype=dt)
         dx = -J.T @ jnp.linalg.solve(JJ, r)
         dx = dx * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dx)), 1e-30))

@@ -58,10 +58,12 @@ def _summary(res, path) -> str:
         f"{res.scenario}: {status} ({res.method}, {res.truth.shape[0]} run(s), "
         f"{len(res.times)} acquisitions)",
         f"  coverage >=1 {m['coverage_one']:.3f}, >=2 {m['coverage_two']:.3f}; "
-        f"RMSE {m['rmse_m']:.3f} m; convergence {conv:.1f} s; NEES {m['nees_mean']:.2f}",
+        f"RMSE {m['rmse_m']:.3f} m; convergence {conv:.1f} s; "
+        f"NEES {m['nees_mean']:.2f}",
         f"  max|kappa| {m['max_curvature']:.4f} (margin {m['curvature_margin']:.4g}), "
         f"curvature jump {m['curvature_jump']:.2g}, min separation "
-        f"{m['min_separation']:.2f} m, max comm distance {m['max_comm_distance']:.1f} m",
+        f"{m['min_separation']:.2f} m, max comm distance "
+        f"{m['max_comm_distance']:.1f} m",
         f"  wrote {path}",
     ])
 

@@ -94,7 +94,8 @@ def _parse_target(ctx: _Ctx, data) -> dict:
             ctx.fail("target.waypoints", "missing required key for model 'waypoints'")
         wp = data["waypoints"]
         if not isinstance(wp, (list, tuple)) or len(wp) < 2:
-            ctx.fail("target.waypoints", "expected an array of at least 2 [x, y] points")
+            ctx.fail("target.waypoints",
+                     "expected an array of at least 2 [x, y] points")
         pts = [ctx.vector(f"target.waypoints[{i}]", w, 2) for i, w in enumerate(wp)]
         for i in range(1, len(pts)):
             if pts[i] == pts[i - 1]:
@@ -122,8 +123,8 @@ def _parse_target(ctx: _Ctx, data) -> dict:
     if "domain" in data:
         dom = ctx.vector("target.domain", data["domain"], 4)
         if not (dom[0] < dom[2] and dom[1] < dom[3]):
-            ctx.fail("target.domain", f"expected [xmin, ymin, xmax, ymax] with min < max, "
-                     f"got {list(dom)}")
+            ctx.fail("target.domain", "expected [xmin, ymin, xmax, ymax] with "
+                     f"min < max, got {list(dom)}")
         pts = out.get("waypoints", [out["start"]])
         for i, q in enumerate(pts):
             if not (dom[0] <= q[0] <= dom[2] and dom[1] <= q[1] <= dom[3]):

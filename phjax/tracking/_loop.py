@@ -395,7 +395,8 @@ def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
         positions and the flown pieces.
     """
     if method not in METHODS:
-        raise ValueError(f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
+        raise ValueError(
+            f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
     # "thesis" and "gradient" share one rule (and one compile): only the
     # parameters differ
     return _run(problem, params, keys, "orbit" if method == "orbit" else "chase",

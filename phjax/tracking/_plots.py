@@ -47,7 +47,7 @@ def plot_errors(res, *, run=0, axes=None):
         _, axes = plt.subplots(3, 1, figsize=(6, 6), sharex=True)
     e = res.estimate[run, :, :3] - res.truth[run, :, :3]
     sd = np.sqrt(np.maximum(np.diagonal(res.covariance[run, :, :3, :3], 0, 1, 2), 0))
-    for j, (ax, lab) in enumerate(zip(axes, "XYZ")):
+    for j, (ax, lab) in enumerate(zip(axes, "XYZ", strict=False)):
         ax.plot(res.times, e[:, j], lw=0.8, label=f"{lab} error")
         ax.fill_between(res.times, -2 * sd[:, j], 2 * sd[:, j], alpha=0.2, label="±2σ")
         ax.axhline(0.5, color="gray", lw=0.5, ls="--")
@@ -73,8 +73,8 @@ def plot_coverage(res, *, run=0, ax=None):
             where="post", color="gray", lw=0.6, label="count (scaled)")
     ax.set_yticks(range(len(res.names)), res.names)
     ax.set_xlabel("time [s]")
-    ax.set_title("detections (>=1: %.2f, >=2: %.2f)" % (np.mean(n >= 1), np.mean(n >= 2)),
-                 fontsize=9)
+    ax.set_title(f"detections (>=1: {np.mean(n >= 1):.2f}, >=2: "
+                 f"{np.mean(n >= 2):.2f})", fontsize=9)
     return ax
 
 

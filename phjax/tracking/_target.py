@@ -7,8 +7,9 @@ target never leaves: when a step would cross its border the heading is mirrored
 (a specular bounce) and the position reflected back inside. An *unknown domain*
 (§7.3.2) has no border. Motion is a unicycle ``ẋ = v h(ψ)``, ``ψ̇ = ω``
 integrated exactly for constant ``ω`` over each step (the chord
-``v Δt sinc(ωΔt/2)`` along the midpoint heading); the random model redraws ``ω`` uniformly in ``[-ω_max, ω_max]`` with
-probability ``switch_rate · Δt`` per step from the run's key.
+``v Δt sinc(ωΔt/2)`` along the midpoint heading); the random model redraws
+``ω`` uniformly in ``[-ω_max, ω_max]`` with probability ``switch_rate · Δt`` per
+step from the run's key.
 """
 
 from __future__ import annotations
