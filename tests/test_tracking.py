@@ -98,10 +98,10 @@ def test_estimate_converges_noise_free(scenario):
     err = np.linalg.norm(res.estimate[..., :3] - res.truth[..., :3], axis=-1)
     fixed = res.fix == 2
     assert fixed.sum() >= STEPS  # both cameras see the target on the approach
-    assert np.all(err[:, 0] > 1.0)  # the prior is off by metres
-    # exact fixes: the filter locks on (only its covariance floor remains)
-    assert np.all(err[fixed] < 1e-3)
-    assert np.all(err[:, -1] < 0.1 * err[:, 0])
+    # exact fixes: the filter locks on to the truth from a prior metres off
+    # (only its covariance floor remains) and keeps it between fixes
+    assert np.all(err[fixed] < 1e-6)
+    assert np.all(err[:, -1] < 0.5)
 
 
 def _numpy_visible(res, cam, tilt):

@@ -272,8 +272,10 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
     F, Q = constant_velocity_model(pb.dt, accel_psd=pb.accel_psd)
     cam = pb.camera
     fx = cam.K[0, 0]
-    sp2 = jnp.broadcast_to(pb.gps_sigma**2, (N,))
-    sb2 = jnp.broadcast_to((pb.pixel_sigma / fx) ** 2, (N,))
+    # noise variances floored (1 um, 10 nrad) so that noise-free runs keep finite
+    # triangulation weights and a meaningful chi-square gate
+    sp2 = jnp.broadcast_to(jnp.maximum(pb.gps_sigma**2, 1e-12), (N,))
+    sb2 = jnp.broadcast_to(jnp.maximum((pb.pixel_sigma / fx) ** 2, 1e-16), (N,))
     look = (pb.altitude - pb.ground_z) / jnp.tan(jnp.maximum(pb.tilt, 1e-3))
     nodes = jnp.linspace(0.0, 1.0, 9, dtype=dt_)
     zr = jnp.asarray(10.0, dt_)
