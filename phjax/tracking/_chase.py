@@ -51,6 +51,13 @@ __all__ = ["flown_pieces", "g2_extension", "heading_vector", "plan_end", "plan_p
 _SIGNS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
 
 
+def safe_atan2(y, x):
+    """``atan2(y, x)`` with finite gradients at the origin (double where; 0 there)."""
+    zero = (x == 0) & (y == 0)
+    return jnp.where(zero, 0.0, jnp.arctan2(jnp.where(zero, 0.0, y),
+                                            jnp.where(zero, 1.0, x)))
+
+
 def heading_vector(psi):
     """Unit horizontal vector ``(cos ψ, sin ψ)``, shape ``(*B, 2)``."""
     return jnp.stack([jnp.cos(psi), jnp.sin(psi)], -1)
@@ -218,7 +225,7 @@ def _heading_curvature(pre, t):
     r1 = _cmul(w, w)
     n2 = jnp.sum(w * w)
     kappa = safe_div(2.0 * (w[0] * dw[1] - w[1] * dw[0]), n2 * n2)
-    return jnp.arctan2(r1[1], r1[0]), kappa
+    return safe_atan2(r1[1], r1[0]), kappa
 
 
 def straight_plan(p, psi, length):

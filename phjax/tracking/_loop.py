@@ -50,6 +50,7 @@ from ._chase import (
     heading_vector,
     plan_end,
     plan_pose,
+    safe_atan2,
     segment_lengths,
     straight_plan,
 )
@@ -166,7 +167,7 @@ class TrackingProblem:
 
 
 def _wrap(a):
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))  # |(sin, cos)| = 1: safe
 
 
 def _path_frame(psi, kappa, frame):
@@ -216,7 +217,7 @@ def _orbit_goal(params, aim, vel, p, V, horizon):
     ve = V * field(xe) + vel
     m = xm + aim + vel * 0.5 * horizon
     e = xe + aim + vel * horizon
-    return m, jnp.arctan2(vm[1], vm[0]), e, jnp.arctan2(ve[1], ve[0])
+    return m, safe_atan2(vm[1], vm[0]), e, safe_atan2(ve[1], ve[0])
 
 
 def _goal(method, params, est, p, psi, V, alt, dt, kmax, look):
@@ -228,7 +229,7 @@ def _goal(method, params, est, p, psi, V, alt, dt, kmax, look):
         m, psim, e, psie = _orbit_goal(params, aim, est[3:5], p, V, 2.0 * D / V)
     else:
         diff = aim - p
-        bearing = jnp.arctan2(diff[1], diff[0])
+        bearing = safe_atan2(diff[1], diff[0])
         psim = psi + params.heading_gain * _wrap(bearing - psi)
         m = aim - params.look_gain * look * heading_vector(psim)
         psie = psim
@@ -356,8 +357,9 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
         kap_abs = jnp.where(pmask[..., None], jnp.abs(kap), 0.0)
         kmax_flown = jnp.max(kap_abs, (-1, -2))
         kref = pb.max_curvature[:, None, None]
-        curv_excess = jnp.sum(jax.nn.softplus((kap_abs - kref) / (0.05 * kref))
-                              * pmask[..., None], (-1, -2))
+        # capped: a near-cusp must not swamp the objective (or overflow gradients)
+        excess = jnp.minimum((kap_abs - kref) / (0.05 * kref), 20.0)
+        curv_excess = jnp.sum(jax.nn.softplus(excess) * pmask[..., None], (-1, -2))
 
         dist, pair, need_sep, min_sep, max_d = _pairs(c, alive, pb.safety_radius)
         sep_pen = jnp.sum(jnp.where(pair, jax.nn.softplus(need_sep - dist), 0.0))
