@@ -8,7 +8,8 @@ estimation errors against time and the coverage timeline, and tabulates over
 Monte-Carlo runs: coverage by >= 1 and >= 2 cameras, RMSE after ``settle_s``,
 convergence time, path length per second, max curvature and feasibility. It
 also runs an acquisition-interval study on tracking-unknown (thesis future
-work 11) and, with ``--tune``, re-tunes the chasing parameters by gradient.
+work 11) and, with ``--tune``, re-tunes the chasing parameters by gradient
+(otherwise ``"gradient"`` uses the shipped preset ``PRESETS["tuned"]``).
 
 Usage: ``python experiments/ch7_tracking.py [--quick] [--runs N] [--tune]``
 (writes to ``experiments/out/ch7_tracking``).
@@ -41,9 +42,11 @@ def run(quick: bool = False, runs: int = 20, tune: bool = False) -> dict:
     tuned = None
     if tune:
         s = builtin_scenario("tracking-known")
-        tuned, hist = tune_tracking(s, runs=2 if quick else 8,
-                                    steps=16 if quick else 120, key=jr.PRNGKey(7),
-                                    iterations=3 if quick else 40)
+        # the recipe of the shipped preset PRESETS["tuned"]
+        tuned, hist = tune_tracking(s, runs=2 if quick else 4,
+                                    steps=16 if quick else 60, key=jr.PRNGKey(7),
+                                    iterations=3 if quick else 25,
+                                    learning_rate=0.1)
         out["tuning"] = {"params": tuned.to_dict(), "history": hist.tolist()}
     for name in names:
         s = builtin_scenario(name)

@@ -24,14 +24,14 @@ __all__ = ["PRESETS", "TrackingResult", "preset_params", "save_tracking_result",
 
 #: Named chasing-parameter presets. ``"thesis"``: the thesis' rule (end pose =
 #: estimate at the UAV's altitude, heading = start heading). ``"tuned"``: the
-#: result of ``tune_tracking(builtin "tracking-known", runs=8, steps=120,
-#: iterations=40)`` (see ``experiments/ch7_tracking.py``), shipped as the default
-#: of ``method="gradient"``.
+#: best parameters of ``tune_tracking(builtin_scenario("tracking-known"), runs=4,
+#: steps=60, key=PRNGKey(7), iterations=25, learning_rate=0.1)`` from the thesis
+#: preset (objective 15.30 -> 1.73), rounded; the default of ``method="gradient"``.
 PRESETS = {
     "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                    mag_floor=3.0, end_length=2.0),
-    "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
-                  mag_floor=3.0, end_length=2.0),
+    "tuned": dict(lead_time=-0.8663, look_gain=0.4379, heading_gain=-0.5925,
+                  mag_gain=2.1728, mag_floor=7.4165, end_length=3.3356),
 }
 
 
