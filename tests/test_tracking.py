@@ -188,7 +188,7 @@ def tuning(scenario):
     cfg = parse_tracking(scenario)
     problem = tracking_problem(scenario, cfg, num_steps=STEPS)
     keys = jr.split(jr.PRNGKey(2), RUNS)
-    base = preset_params("gradient", cfg)
+    base = preset_params("thesis", cfg)  # a fixed point, whatever preset ships
     return problem, keys, base
 
 
@@ -199,7 +199,7 @@ def test_tuning_gradient_is_finite_and_matches_finite_differences(tuning):
     leaves = jax.tree_util.tree_leaves(g)
     assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
     name = "mag_gain"
-    h = 1e-5
+    h = 1e-6
     up = {**raw, name: raw[name] + h}
     dn = {**raw, name: raw[name] - h}
     fd = (float(_value_and_grad(up, base, problem, keys, SETTLE)[0])

@@ -24,14 +24,19 @@ __all__ = ["PRESETS", "TrackingResult", "preset_params", "save_tracking_result",
 
 #: Named chasing-parameter presets. ``"thesis"``: the thesis' rule (end pose =
 #: estimate at the UAV's altitude, heading = start heading). ``"tuned"``: the
-#: best parameters of ``tune_tracking(builtin_scenario("tracking-known"), runs=4,
-#: steps=60, key=PRNGKey(7), iterations=25, learning_rate=0.1)`` from the thesis
-#: preset (objective 15.30 -> 1.73), rounded; the default of ``method="gradient"``.
+#: default of ``method="gradient"``. Honest status: ``tune_tracking`` on
+#: tracking-known lowers its own objective (runs=4, steps=60, 25 Adam steps:
+#: 15.30 -> 1.73, giving lead -0.87 s, look 0.44, heading -0.59, mag 2.17,
+#: floor 7.42, end 3.34; steps=240, 20 steps: 5.02 -> 1.85) but those gains
+#: generalise worse over 120 s on new keys (coverage by two 0.08-0.10 against the
+#: thesis rule's 0.45), so the shipped ``"tuned"`` preset is, for now, the
+#: thesis rule itself; pass ``params=`` from :func:`tune_tracking` to use tuned
+#: gains.
 PRESETS = {
     "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                    mag_floor=3.0, end_length=2.0),
-    "tuned": dict(lead_time=-0.8663, look_gain=0.4379, heading_gain=-0.5925,
-                  mag_gain=2.1728, mag_floor=7.4165, end_length=3.3356),
+    "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
+                  mag_floor=3.0, end_length=2.0),
 }
 
 
