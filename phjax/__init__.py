@@ -130,4 +130,12 @@ from .avoidance import describe_obstacle as describe_obstacle
 from .avoidance import replan_avoidance as replan_avoidance
 from .avoidance import simulate_flight as simulate_flight
 
+# -- tracking (thesis ch. 7) --
+from .tracking import ChaseParams as ChaseParams
+from .tracking import TargetModel as TargetModel
+from .tracking import TrackingResult as TrackingResult
+from .tracking import simulate_target as simulate_target
+from .tracking import track_target as track_target
+from .tracking import tune_tracking as tune_tracking
+
 __version__ = "0.1.0"

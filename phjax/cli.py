@@ -80,6 +80,12 @@ def build_parser() -> argparse.ArgumentParser:
         add_avoid_parser = None
     if add_avoid_parser is not None:
         add_avoid_parser(sub)
+    try:
+        from .tracking._cli import add_track_parser
+    except ImportError:  # tracking not installed in this build
+        add_track_parser = None
+    if add_track_parser is not None:
+        add_track_parser(sub)
     return p
 
 
