@@ -109,7 +109,9 @@ def run(quick: bool = False, presets=("default", "fast")) -> dict:
         rec["thesis2d_first_call_s"] = dt
         rec["thesis2d_feasible"] = bool(r.feasible)
         rec["thesis2d_length_m"] = float(np.max(r.length))
-        times = [_timed(lambda c=cfg: plan_swarm(thesis, config=c))[1] for _ in range(3)]
+        times = [
+            _timed(lambda c=cfg: plan_swarm(thesis, config=c))[1] for _ in range(3)
+        ]
         rec["latency_3_vehicles_p50_s"] = float(np.median(times))
         rs, dt = _timed(lambda c=cfg: plan_swarms(batch, config=c))
         rec["batch_first_call_s"] = dt

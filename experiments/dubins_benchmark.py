@@ -163,7 +163,9 @@ def run(
             & (c.clearance_margin[:n] >= 0)
             & (c.continuity_margin[:n] >= 0)
         )
-        control_points = np.asarray(r.curves.control_points) - offsets[:, None, None, :2]
+        control_points = (
+            np.asarray(r.curves.control_points) - offsets[:, None, None, :2]
+        )
         preimage = np.asarray(r.curves.preimage)
         segment_mask = np.asarray(r.segment_mask, dtype=bool)
         results = [r]

@@ -27,7 +27,9 @@ import time
 
 import numpy as np
 
-OUTDIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out", "planner_random")
+OUTDIR = os.path.join(
+    os.path.dirname(os.path.abspath(__file__)), "out", "planner_random"
+)
 
 
 def random_swarm(rng, index: int, dim: int):
@@ -64,13 +66,15 @@ def random_swarm(rng, index: int, dim: int):
         if dim == 3:
             c = np.append(c, rng.uniform(0, 0.2 * size))
         if rng.uniform() < 0.5:
-            obstacles.append(Obstacle(("circle", "sphere")[dim - 2], center=tuple(c),
-                                      radius=r))
+            obstacles.append(
+                Obstacle(("circle", "sphere")[dim - 2], center=tuple(c), radius=r)
+            )
         else:
             obstacles.append(Obstacle("box", min=tuple(c - r), max=tuple(c + r)))
     opts = ScenarioOptions(equal_length=bool(rng.uniform() < 0.5))
-    return Scenario(f"random-{dim}d-{index}", dim, tuple(vehicles), tuple(obstacles),
-                    opts).validate()
+    return Scenario(
+        f"random-{dim}d-{index}", dim, tuple(vehicles), tuple(obstacles), opts
+    ).validate()
 
 
 def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
@@ -92,22 +96,36 @@ def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
         res = plan_swarms(scen, config=PlanConfig())
         timing[f"{dim}d_s"] = time.perf_counter() - t
         for s, r in zip(scen, res, strict=True):
-            rows.append(dict(name=s.name, dim=dim, vehicles=s.num_vehicles,
-                             obstacles=len(s.obstacles), default=bool(r.feasible),
-                             level=int(r.level), violations=list(r.violations),
-                             length=float(np.max(r.length))))
+            rows.append(
+                dict(
+                    name=s.name,
+                    dim=dim,
+                    vehicles=s.num_vehicles,
+                    obstacles=len(s.obstacles),
+                    default=bool(r.feasible),
+                    level=int(r.level),
+                    violations=list(r.violations),
+                    length=float(np.max(r.length)),
+                )
+            )
     wall = time.perf_counter() - t0
-    generous = PlanConfig(num_restarts=24, num_steps=800, time_limit=600.0)  # the oracle
+    generous = PlanConfig(
+        num_restarts=24, num_steps=800, time_limit=600.0
+    )  # the oracle
     for row in rows:
         row["generous"] = None
     if not quick:
-        for dim, scen in swarms.items():
-            fail = [s for s in scen if not next(r for r in rows if r["name"] == s.name)
-                    ["default"]]
+        for scen in swarms.values():
+            fail = [
+                s
+                for s in scen
+                if not next(r for r in rows if r["name"] == s.name)["default"]
+            ]
             if fail:
                 for s, r in zip(fail, plan_swarms(fail, config=generous), strict=True):
                     next(x for x in rows if x["name"] == s.name)["generous"] = bool(
-                        r.feasible)
+                        r.feasible
+                    )
     feasible = [r for r in rows if r["default"] or r["generous"]]
     certified = [r for r in feasible if r["default"]]
     out = dict(

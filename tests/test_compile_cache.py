@@ -35,7 +35,11 @@ print(json.dumps({"path": path, "hits": sum("cache_hits" in e for e in events),
 def _run(cache, env):
     out = subprocess.run(
         [sys.executable, "-c", SCRIPT, str(cache)],
-        capture_output=True, text=True, env=env, timeout=300, check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -15,8 +15,8 @@ from ._dubins import DubinsPath as DubinsPath
 from ._dubins import dubins_shortest_path as dubins_shortest_path
 from ._dubins import sample_dubins as sample_dubins
 from ._problem import SwarmProblem as SwarmProblem
-from ._scenario import Obstacle as Obstacle
 from ._scenario import SECTION_KEYS as SECTION_KEYS
+from ._scenario import Obstacle as Obstacle
 from ._scenario import Pose as Pose
 from ._scenario import Scenario as Scenario
 from ._scenario import ScenarioError as ScenarioError

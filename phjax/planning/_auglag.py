@@ -220,15 +220,21 @@ def minimize_constrained(
             q, alpha = jax.lax.scan(first, grad, jnp.arange(m_mem))
             j0 = order[0]
             yy = jnp.dot(y_mem[j0], y_mem[j0])
-            gamma = jnp.where(count > 0, jnp.dot(s_mem[j0], y_mem[j0]) / jnp.where(
-                yy > 0, yy, 1.0), 1.0)
+            gamma = jnp.where(
+                count > 0,
+                jnp.dot(s_mem[j0], y_mem[j0]) / jnp.where(yy > 0, yy, 1.0),
+                1.0,
+            )
             r = gamma * q
 
             def second(r, i):
                 j = order[m_mem - 1 - i]
                 b = rho[j] * jnp.dot(y_mem[j], r)
-                r = r + jnp.where(valid[m_mem - 1 - i], alpha[m_mem - 1 - i] - b, 0.0) * (
-                    s_mem[j])
+                r = (
+                    r
+                    + jnp.where(valid[m_mem - 1 - i], alpha[m_mem - 1 - i] - b, 0.0)
+                    * (s_mem[j])
+                )
                 return r, None
 
             r, _ = jax.lax.scan(second, r, jnp.arange(m_mem))
@@ -261,8 +267,11 @@ def minimize_constrained(
             slope = jnp.where(descent, slope, -jnp.dot(grad, grad))
             # first try: the quasi-Newton step, or a steepest-descent step of
             # at most a unit move (the loop halves before each evaluation)
-            t0 = jnp.where(descent, 1.0, jnp.minimum(
-                1.0, 1.0 / jnp.maximum(jnp.max(jnp.abs(d)), 1e-30)))
+            t0 = jnp.where(
+                descent,
+                1.0,
+                jnp.minimum(1.0, 1.0 / jnp.maximum(jnp.max(jnp.abs(d)), 1e-30)),
+            )
 
             def ls_cond(lc):
                 j, t, v = lc
@@ -280,15 +289,41 @@ def minimize_constrained(
             # no acceptable step even along the steepest descent: stationary
             ok = accept | descent
             count = jnp.where(accept, count, 0)
-            return (k + 1, y2, val, jnp.where(ok, gnorm, 0.0), ok, y, grad, accept,
-                    s_mem, y_mem, rho, count, head, aux)
+            return (
+                k + 1,
+                y2,
+                val,
+                jnp.where(ok, gnorm, 0.0),
+                ok,
+                y,
+                grad,
+                accept,
+                s_mem,
+                y_mem,
+                rho,
+                count,
+                head,
+                aux,
+            )
 
         zeros = jnp.zeros((m_mem, n), dtype)
         zn = jnp.zeros((n,), dtype)
-        init = (jnp.zeros((), jnp.int32), z, jnp.asarray(jnp.inf, dtype),
-                jnp.asarray(jnp.inf, dtype), jnp.asarray(True), zn, zn,
-                jnp.asarray(False), zeros, zeros, jnp.zeros((m_mem,), dtype),
-                jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), aux0)
+        init = (
+            jnp.zeros((), jnp.int32),
+            z,
+            jnp.asarray(jnp.inf, dtype),
+            jnp.asarray(jnp.inf, dtype),
+            jnp.asarray(True),
+            zn,
+            zn,
+            jnp.asarray(False),
+            zeros,
+            zeros,
+            jnp.zeros((m_mem,), dtype),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((), jnp.int32),
+            aux0,
+        )
         out = jax.lax.while_loop(cond, body, init)
         # the last point whose value and gradient were evaluated, and its
         # (f, g, h): no extra evaluation
@@ -314,8 +349,9 @@ def minimize_constrained(
         lam2 = jnp.where(jnp.isfinite(lam2), lam2, lam)
         nu2 = jnp.where(jnp.isfinite(nu2), nu2, nu)
         stalled = v > cfg.progress * v_prev
-        mu2 = jnp.where(stalled, jnp.minimum(mu * cfg.penalty_growth, cfg.penalty_max),
-                        mu)
+        mu2 = jnp.where(
+            stalled, jnp.minimum(mu * cfg.penalty_growth, cfg.penalty_max), mu
+        )
         step = jnp.max(jnp.abs(z2 - z), initial=0.0)
         scale = 1.0 + jnp.max(jnp.abs(z2), initial=0.0)
         done = (v <= cfg.tolerance) & (step <= 1e-6 * scale)
@@ -323,8 +359,17 @@ def minimize_constrained(
 
     aux0 = fgh(flat0)
     v0 = viol(aux0)
-    init = (flat0, lam0, nu0, cfg.penalty_init, v0, jnp.zeros((), jnp.int32),
-            jnp.zeros((), jnp.int32), jnp.asarray(False), aux0[0])
+    init = (
+        flat0,
+        lam0,
+        nu0,
+        cfg.penalty_init,
+        v0,
+        jnp.zeros((), jnp.int32),
+        jnp.zeros((), jnp.int32),
+        jnp.asarray(False),
+        aux0[0],
+    )
     z, lam, nu, mu, v, _, iters, _, fz = jax.lax.while_loop(
         outer_cond, outer_body, init
     )

@@ -71,8 +71,14 @@ class CameraConfig:
         f = jnp.asarray(self.focal_px, dtype=dtype)
         c = 0.5 * f.dtype.type(1.0)
         return PinholeCamera.create(
-            f, f, c * self.width, c * self.height, self.width, self.height,
-            z_min=self.z_min, max_range=self.range_m,
+            f,
+            f,
+            c * self.width,
+            c * self.height,
+            self.width,
+            self.height,
+            z_min=self.z_min,
+            max_range=self.range_m,
         )
 
     def to_dict(self) -> dict:
@@ -92,8 +98,18 @@ def parse_cameras(data: Mapping | None, *, source: str = "<dict>") -> CameraConf
         return CameraConfig()
     ctx = _Ctx(source)
     data = ctx.table("cameras", data)
-    numeric = ("width", "height", "fov_deg", "focal_px", "tilt_deg", "range_m",
-               "z_min", "interval_s", "pixel_noise", "gps_noise")
+    numeric = (
+        "width",
+        "height",
+        "fov_deg",
+        "focal_px",
+        "tilt_deg",
+        "range_m",
+        "z_min",
+        "interval_s",
+        "pixel_noise",
+        "gps_noise",
+    )
     ctx.keys("cameras", data, (*numeric, "frame"))
     if "fov_deg" in data and "focal_px" in data:
         ctx.fail("cameras.focal_px", "give either fov_deg or focal_px, not both")

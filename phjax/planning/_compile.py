@@ -10,7 +10,12 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["CACHE_ENV", "bucket_capacity", "default_cache_dir", "enable_compilation_cache"]
+__all__ = [
+    "CACHE_ENV",
+    "bucket_capacity",
+    "default_cache_dir",
+    "enable_compilation_cache",
+]
 
 #: Environment variable that moves the cache (``off`` or ``0`` disables it).
 CACHE_ENV = "PHJAX_CACHE_DIR"

@@ -213,9 +213,7 @@ class PlanConfig:
             ),
         }
         if name not in presets:
-            raise ValueError(
-                f"`name` must be one of {sorted(presets)}, got {name!r}"
-            )
+            raise ValueError(f"`name` must be one of {sorted(presets)}, got {name!r}")
         return cls(**{**presets[name], **overrides})
 
     def data(self, dtype) -> PlanConfig:

@@ -660,7 +660,7 @@ class _Ctx:
                 self.fail(f"{where}{k}", "missing required key")
 
     def number(self, field, x, *, positive=False, limit=None, bounds=None) -> float:
-        """A finite number; ``limit``: ``|v| <= limit``; ``bounds``: ``lo <= v <= hi``."""
+        """A finite number; ``|v| <= limit`` and ``lo <= v <= hi`` where given."""
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             self.fail(field, f"expected a number, got {_describe(x)}")
         try:
@@ -668,7 +668,11 @@ class _Ctx:
         except OverflowError:
             v = math.inf
         if not math.isfinite(v):
-            shown = repr(x) if len(repr(x)) <= 24 else f"{repr(x)[:12]}... ({len(repr(x))} digits)"
+            shown = (
+                repr(x)
+                if len(repr(x)) <= 24
+                else f"{repr(x)[:12]}... ({len(repr(x))} digits)"
+            )
             self.fail(field, f"must be finite, got {shown}")
         if positive and v <= 0:
             self.fail(field, f"must be positive, got {x!r}")
@@ -772,7 +776,9 @@ def _parse_obstacle(ctx: _Ctx, field: str, x, n: int) -> Obstacle:
         return Obstacle("box", min=lo, max=hi)
     ctx.keys(field, x, ("kind", "center", "radius"), required=("center", "radius"))
     c = ctx.vector(f"{field}.center", x["center"], n)
-    r = ctx.number(f"{field}.radius", x["radius"], positive=True, limit=COORDINATE_LIMIT)
+    r = ctx.number(
+        f"{field}.radius", x["radius"], positive=True, limit=COORDINATE_LIMIT
+    )
     return Obstacle(kind, center=c, radius=r)
 
 

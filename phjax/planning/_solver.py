@@ -156,7 +156,9 @@ def _vehicle_terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
 
 def _terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
     """:func:`_vehicle_terms` summed over the swarm: four ``()`` terms."""
-    return tuple(jnp.sum(x) for x in _vehicle_terms(params, problem, n_seg, cfg, branch))
+    return tuple(
+        jnp.sum(x) for x in _vehicle_terms(params, problem, n_seg, cfg, branch)
+    )
 
 
 def _rank_score(cost, viol, pen_eq, pen_g2):
@@ -607,7 +609,9 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch, t_extra=None):
     a = agent.shape[0]
     if a > 1:
         flight = jnp.where(agent, length / problem.speed, 0.0)
-        times = jnp.linspace(0.0, 1.0, cfg.refine_samples, dtype=dtype) * jnp.max(flight)
+        times = jnp.linspace(0.0, 1.0, cfg.refine_samples, dtype=dtype) * jnp.max(
+            flight
+        )
         dist, req = separation_distances(curves, segm, problem, times)
         iu = np.triu_indices(a, 1)
         d_p, r_p = dist[iu], req[iu]

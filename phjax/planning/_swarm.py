@@ -66,7 +66,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import time
 
 import jax
@@ -270,20 +269,12 @@ def save_result(result: PlanResult, path) -> str:
     Returns:
         The path written, as a string.
     """
+    from .._io import atomic_write_text
+
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=".result-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write_text(path, text + "\n")
 
 
 def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
@@ -316,7 +307,16 @@ def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
 
 
 def _result_from_arrays(
-    b, arrays, eq_flags, names, scen_name, dim, method, iterations, timing, tol,
+    b,
+    arrays,
+    eq_flags,
+    names,
+    scen_name,
+    dim,
+    method,
+    iterations,
+    timing,
+    tol,
     level=(0, "default"),
 ) -> PlanResult:
     from .. import PHQuintic, bending_energy, classify_shape
@@ -464,14 +464,24 @@ def _plan_arrays(
     clock = {"compile": 0.0, "solve": 0.0}
 
     say = progress or (lambda msg: None)
-    labels = {"grad": "solver", "grad1": "solver", "certify": "certificate",
-              "thesis": "thesis baseline"}
+    labels = {
+        "grad": "solver",
+        "grad1": "solver",
+        "certify": "certificate",
+        "thesis": "thesis baseline",
+    }
 
     def run(key, factory, args):
         t0 = time.perf_counter()
-        exe, dt = _compiled(key, factory, args, lambda: say(
-            f"  compiling the {labels[key[0]]} for this problem size (cached "
-            "for the next run)"))
+        exe, dt = _compiled(
+            key,
+            factory,
+            args,
+            lambda: say(
+                f"  compiling the {labels[key[0]]} for this problem size (cached "
+                "for the next run)"
+            ),
+        )
         clock["compile"] += dt
         t1 = time.perf_counter()
         out = jax.block_until_ready(exe(*args))
@@ -505,7 +515,6 @@ def _plan_arrays(
         )
     cert = certified(curves, segm, probp)
     iters = config.num_steps
-    feas = np.asarray(cert.feasible)[:nb]
     chained = _stage2_vehicles(prob, cert, nb, k_max, float(config.chain_threshold))
     if k_max > 1 and chained.any():
         # stage 2: chains for the offending vehicles of failing swarms and for
@@ -774,7 +783,9 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         if todo.size == 0 or out["timing"]["solve"] >= limit:
             break
         say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
-        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[todo]), prob)
+        sub = jax.tree_util.tree_map(
+            lambda x, rows=todo: jnp.asarray(np.asarray(x)[rows]), prob
+        )
         new = _plan_arrays(sub, method, cfg_i, k_i, progress=progress)
         say(_progress_line(new, t0))
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])

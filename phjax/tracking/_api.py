@@ -7,7 +7,6 @@ import functools
 import json
 import math
 import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -107,20 +106,12 @@ def _num(x):
 
 def save_tracking_result(result: TrackingResult, path) -> str:
     """Write ``result.to_dict()`` as JSON atomically; returns the path."""
+    from .._io import atomic_write_text
+
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     text = json.dumps(result.to_dict(), indent=2, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=".result-", suffix=".json", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write_text(path, text + "\n")
 
 
 # ----------------------------------------------------------------- certification
