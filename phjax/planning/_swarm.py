@@ -478,8 +478,8 @@ def _plan_arrays(
             factory,
             args,
             lambda: say(
-                f"  compiling the {labels[key[0]]} for this problem size (cached "
-                "for the next run)"
+                f"  tracing and compiling the {labels[key[0]]} for this problem "
+                "size (the compile is cached on disk for the next run)"
             ),
         )
         clock["compile"] += dt
