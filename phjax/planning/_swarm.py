@@ -791,8 +791,9 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
         out, new = _padded_segments(out, k), _padded_segments(new, k)
         before = np.asarray(out["certificate"].feasible).copy()
+        # the certificate's settings are every level's: level 0's compile
         cfg_r = _replicate(
-            dataclasses.replace(cfg_i, max_segments=None, time_limit=None).data(
+            dataclasses.replace(config, max_segments=None, time_limit=None).data(
                 prob.start.dtype
             )
         )
