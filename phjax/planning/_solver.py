@@ -87,10 +87,9 @@ def _normalised(params: ChainParams, problem) -> ChainParams:
     )
 
 
-def _cost(energy, length, agent, scale, cfg):
-    """``Σ_i (w_E E_i c_i + w_L L_i / c_i)`` with ``c_i`` the vehicle's chord."""
-    per = cfg.energy_weight * energy * scale + cfg.length_weight * length / scale
-    return jnp.sum(jnp.where(agent, per, 0.0))
+def _vehicle_cost(energy, length, scale, cfg):
+    """``w_E E_i c_i + w_L L_i / c_i`` per vehicle, ``c_i`` the vehicle's chord."""
+    return cfg.energy_weight * energy * scale + cfg.length_weight * length / scale
 
 
 def _vehicle_terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
@@ -146,7 +145,7 @@ def _vehicle_terms(params, problem, n_seg, cfg: PlanConfig, branch=None):
     pen_g2 = cfg.continuity_weight * jnp.sum(jumps**2, axis=(-1, -2))
     resid = equal_length_residual(length, problem.speed, agent)
     pen_eq = jnp.where(problem.equal_length, (resid / scale) ** 2, 0.0)
-    per = cfg.energy_weight * energy * scale + cfg.length_weight * length / scale
+    per = _vehicle_cost(energy, length, scale, cfg)
     viol = ck + tk + pen_clear + pen_sep
     # the joints' curvature continuity is an equality, like equal arrival: the
     # final projection removes small residuals, so it is returned (and ranked)
@@ -624,7 +623,7 @@ def _constraints(params, problem, n_seg, cfg: PlanConfig, branch, t_extra=None):
     h_eq = jnp.where(problem.equal_length, resid / scale, 0.0)
     jumps = joint_curvature_jumps(curves, segm) / problem.max_curvature[:, None, None]
     h = jnp.concatenate([h_eq, jumps.reshape(-1)]) if k_max > 1 else h_eq
-    cost = _cost(energy, length, agent, scale, cfg)
+    cost = jnp.sum(jnp.where(agent, _vehicle_cost(energy, length, scale, cfg), 0.0))
     return cost, g, h
 
 
