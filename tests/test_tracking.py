@@ -29,6 +29,7 @@ pytestmark = pytest.mark.xdist_group("tracking")
 
 STEPS, RUNS = 16, 2
 SETTLE = STEPS - 1  # tune_tracking's settle index for this shape
+KAPPA0 = (0.05, -0.08)  # start curvatures of the shared run (a curved hand-over)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,7 @@ def scenario():
 @pytest.fixture(scope="module")
 def noisy(scenario):
     return track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
-                        key=jr.PRNGKey(1))
+                        key=jr.PRNGKey(1), start_curvature=KAPPA0)
 
 
 def _with(scenario, **sections):
@@ -178,6 +179,50 @@ def test_flown_paths_are_g2_at_every_extension(noisy):
             assert np.max(jumps) <= np.max(reported) + 1e-9
             assert np.mean(jumps <= 1e-6) >= 0.85
     assert noisy.metrics["curvature_jump"] <= np.max(noisy.steps["jump"]) + 1e-9
+
+
+def test_start_curvature_is_honoured_g2(scenario, noisy):
+    starts = np.asarray([v.start.position for v in scenario.vehicles])
+    heads = [math.atan2(v.start.direction[1], v.start.direction[0])
+             for v in scenario.vehicles]
+    for r in range(RUNS):
+        for i in range(2):
+            cp = noisy.pieces[r, :, i][noisy.piece_mask[r, :, i]]
+            np.testing.assert_allclose(cp[0, 0], starts[i], atol=1e-9)  # G0
+            t0 = cp[0, 1, :2] - cp[0, 0, :2]
+            np.testing.assert_allclose(t0 / np.linalg.norm(t0),
+                                       [math.cos(heads[i]), math.sin(heads[i])],
+                                       atol=1e-9)  # G1
+            k0, _ = _end_curvatures(cp[:1, :, :2])
+            np.testing.assert_allclose(k0[0], KAPPA0[i], atol=1e-6)  # G2
+
+
+def test_final_pose_is_the_end_of_the_flown_path(noisy):
+    assert noisy.final_pose.shape == (RUNS, 2, 4)
+    for r in range(RUNS):
+        for i in range(2):
+            cp = noisy.pieces[r, :, i][noisy.piece_mask[r, :, i]][-1, :, :2]
+            x, y, psi, kappa = noisy.final_pose[r, i]
+            np.testing.assert_allclose([x, y], cp[5], atol=1e-9)
+            d = cp[5] - cp[4]
+            np.testing.assert_allclose([math.cos(psi), math.sin(psi)],
+                                       d / np.linalg.norm(d), atol=1e-9)
+            _, k1 = _end_curvatures(cp[None])
+            np.testing.assert_allclose(kappa, k1[0], rtol=1e-7, atol=1e-9)
+    v = noisy.vehicles[0]
+    np.testing.assert_allclose(v["final_pose"]["position"][:2],
+                               v["segments"][-1]["control_points"][5][:2], atol=1e-9)
+
+
+@pytest.mark.parametrize("value,message", [
+    ([0.0], r"`start_curvature` must have shape \(2,\)"),
+    ([0.0, float("nan")], r"`start_curvature\[1\]` \(UAV2\) must be finite"),
+    ([0.2, 0.0], r"`start_curvature\[0\]` \(UAV1\) must satisfy \|kappa\|"),
+    ("curved", r"`start_curvature` must be an array of 2 numbers"),
+])
+def test_bad_start_curvature_is_rejected_eagerly(scenario, value, message):
+    with pytest.raises(ValueError, match=message):
+        track_target(scenario, steps=STEPS, start_curvature=value)
 
 
 # ------------------------------------------------------------------ tuning

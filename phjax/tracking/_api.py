@@ -64,6 +64,12 @@ class TrackingResult:
         metrics: the summary (``coverage_one``, ``coverage_two``, ``rmse_m``,
             ``convergence_time_s``, ``nees_mean``, ``min_separation``,
             ``max_comm_distance``, ``feasible`` and more; see :func:`summarise`).
+        headings: ``(R, T, N)`` [rad] at the acquisitions; vehicles: run 0's
+            flown paths in the planner's vehicle schema.
+        final_pose: ``(R, N, 4)`` ``x, y`` [m], heading [rad], signed curvature
+            [1/m] of each UAV at the end of its flown path (where the flown pieces
+            end): a later planner continues G² from it. A failed UAV's pose is
+            where it stopped.
     """
 
     scenario: str
@@ -83,6 +89,7 @@ class TrackingResult:
     metrics: dict
     headings: np.ndarray | None = None
     vehicles: tuple = ()
+    final_pose: np.ndarray | None = None
 
     def to_dict(self, run: int = 0) -> dict:
         """``result.json``: run ``run``'s flown paths in the planner's vehicle
@@ -257,7 +264,7 @@ def _keys(key, runs):
 def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                  key=None, params: ChaseParams | None = None, steps: int | None = None,
                  interval_s: float | None = None, record: bool = True,
-                 certify: bool = True) -> TrackingResult:
+                 certify: bool = True, start_curvature=None) -> TrackingResult:
     """Track the scenario's target with its UAVs: Monte-Carlo closed-loop runs.
 
     Args:
@@ -271,12 +278,17 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         steps, interval_s: override the number of acquisitions / the interval.
         record, certify: keep per-step states and flown paths; exact curvature
             certification of the flown pieces.
+        start_curvature: ``(N,)`` signed curvature [1/m] of each UAV's incoming
+            path at its start pose (default zeros): the flown paths start G²
+            (position, tangent and curvature) with it, e.g. a mission's previous
+            leg. Checked eagerly: shape, finite, ``|κ0| <= max_curvature``.
 
     Returns:
         :class:`TrackingResult`.
 
     Raises:
-        ScenarioError: invalid sections; ValueError: bad ``method`` or ``runs``.
+        ScenarioError: invalid sections; ValueError: bad ``method``, ``runs``
+            or ``start_curvature``.
     """
     if method not in METHODS:
         raise ValueError(
@@ -284,7 +296,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ValueError(f"`runs` must be a positive integer, got {runs!r}")
     cfg = parse_tracking(scenario)
-    problem = tracking_problem(scenario, cfg, num_steps=steps, interval_s=interval_s)
+    problem = tracking_problem(scenario, cfg, num_steps=steps, interval_s=interval_s,
+                               start_curvature=start_curvature)
     if interval_s is not None:
         cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
     if params is None:
@@ -293,6 +306,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     out = run_episodes(problem, params, _keys(key, runs), method=method, record=record)
     out = {k: np.asarray(v) for k, v in out.items()}
     alt = np.asarray(problem.altitude)
+    final_pose = _final_pose(out, problem)
     vehicles, kmax_exact, jumps = [], None, None
     pieces3 = np.zeros((runs, problem.num_steps, problem.num_agents, 4, 6, 3))
     pmask = np.zeros((runs, problem.num_steps, problem.num_agents, 4), bool)
@@ -323,6 +337,10 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                 else float(out["kappa_flown"][0, :, i].max()),
                 "max_torsion": 0.0, "min_clearance": None, "shape": "chasing-chain",
                 "curvature_jump": float(jumps[0, i]) if jumps is not None else None,
+                "final_pose": {"position": [*map(float, final_pose[0, i, :2]),
+                                            float(alt[i])],
+                               "heading_rad": float(final_pose[0, i, 2]),
+                               "curvature": float(final_pose[0, i, 3])},
             })
     metrics = summarise(out, problem, cfg, kmax_exact, jumps)
     T = problem.num_steps
@@ -337,7 +355,24 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         pieces=pieces3, piece_mask=pmask,
         steps={k: out[k] for k in ("err2", "nees", "n_vis", "fix", "min_sep",
                                    "max_comm", "kappa_flown", "jump", "alive")},
-        metrics=metrics, headings=out.get("heading"), vehicles=tuple(vehicles))
+        metrics=metrics, headings=out.get("heading"), vehicles=tuple(vehicles),
+        final_pose=final_pose)
+
+
+def _final_pose(out, problem) -> np.ndarray:
+    """``(R, N, 4)`` pose ``(x, y, ψ, κ)`` at the end of each UAV's flown path: the
+    end of its last live acquisition interval (the start pose if it never flew)."""
+    ends = out["end_pose"]  # (R, T, N, 4)
+    alive = out["alive"]  # (R, T, N)
+    R, T, N = alive.shape
+    start = np.concatenate([np.asarray(problem.start), np.asarray(problem.heading)[
+        :, None], np.asarray(problem.start_curvature)[:, None]], -1)
+    last = T - 1 - np.argmax(alive[:, ::-1], axis=1)  # (R, N)
+    pose = np.take_along_axis(ends, last[:, None, :, None], axis=1)[:, 0]
+    flew = alive.any(axis=1)
+    pose = np.where(flew[..., None], pose, start[None])
+    pose[..., 2] = np.arctan2(np.sin(pose[..., 2]), np.cos(pose[..., 2]))
+    return pose
 
 
 # ---------------------------------------------------------------------- tuning

@@ -45,7 +45,8 @@ from ..planning._scenario import Scenario, ScenarioError, _Ctx
 from ._loop import TrackingProblem
 from ._target import MOTION_KINDS, TargetModel
 
-__all__ = ["TrackingConfig", "parse_tracking", "tracking_problem"]
+__all__ = ["TrackingConfig", "check_start_curvature", "parse_tracking",
+           "tracking_problem"]
 
 _TARGET_KEYS = ("model", "start", "heading_deg", "speed", "turn_rate_deg",
                 "switch_rate", "waypoints", "loop", "domain")
@@ -204,6 +205,37 @@ def parse_tracking(scenario: Scenario) -> TrackingConfig:
     return TrackingConfig(target=target, cameras=cams, **kw)
 
 
+def check_start_curvature(scenario: Scenario, value) -> list:
+    """Per-vehicle start curvatures ``(N,)`` as floats (``None``: zeros).
+
+    Raises:
+        ValueError: one line naming ``start_curvature``, what was expected and
+            what came in (shape, finiteness, ``|κ0| <= max_curvature``).
+    """
+    import numpy as np
+
+    vs = scenario.vehicles
+    if value is None:
+        return [0.0] * len(vs)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"`start_curvature` must be an array of {len(vs)} numbers "
+                         f"(one per vehicle), got {value!r}") from None
+    if arr.shape != (len(vs),):
+        raise ValueError(f"`start_curvature` must have shape ({len(vs)},) (one per "
+                         f"vehicle), got shape {arr.shape}")
+    for i, (k, v) in enumerate(zip(arr, vs, strict=True)):
+        if not math.isfinite(k):
+            raise ValueError(f"`start_curvature[{i}]` ({v.name}) must be finite, "
+                             f"got {k!r}")
+        if abs(k) > v.max_curvature:
+            raise ValueError(f"`start_curvature[{i}]` ({v.name}) must satisfy "
+                             f"|kappa| <= max_curvature = {v.max_curvature!r} 1/m, "
+                             f"got {float(k)!r}")
+    return [float(k) for k in arr]
+
+
 def target_model(cfg: TrackingConfig, dtype=None) -> TargetModel:
     t = cfg.target
     return TargetModel.create(
@@ -215,8 +247,12 @@ def target_model(cfg: TrackingConfig, dtype=None) -> TargetModel:
 
 def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
                      num_steps: int | None = None, interval_s: float | None = None,
-                     dtype=None) -> TrackingProblem:
-    """The fixed-shape :class:`TrackingProblem` of a scenario."""
+                     start_curvature=None, dtype=None) -> TrackingProblem:
+    """The fixed-shape :class:`TrackingProblem` of a scenario.
+
+    ``start_curvature``: ``(N,)`` signed curvatures [1/m] of the UAVs' incoming
+    paths at their start poses (default 0), validated by :func:`check_start_curvature`.
+    """
     cfg = parse_tracking(scenario) if cfg is None else cfg
     if interval_s is not None:
         cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
@@ -228,6 +264,7 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
     cams = cfg.cameras
     return TrackingProblem(
         start=a([v.start.position[:2] for v in vs]), heading=a(heads),
+        start_curvature=a(check_start_curvature(scenario, start_curvature)),
         altitude=a([v.start.position[2] for v in vs]), speed=a([v.speed for v in vs]),
         max_curvature=a([v.max_curvature for v in vs]),
         max_torsion=a([v.max_torsion for v in vs]),

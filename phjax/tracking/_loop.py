@@ -52,7 +52,6 @@ from ._chase import (
     plan_pose,
     safe_atan2,
     segment_lengths,
-    straight_plan,
 )
 from ._target import TargetModel, target_init, target_state, target_step
 
@@ -106,7 +105,7 @@ class ChaseParams:
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["start", "heading", "altitude", "speed", "max_curvature",
+    data_fields=["start", "heading", "start_curvature", "altitude", "speed", "max_curvature",
                  "max_torsion", "safety_radius", "fail_time", "camera", "tilt",
                  "pixel_sigma", "gps_sigma", "dt", "comm_range", "ground_z",
                  "accel_psd", "init_sigma", "init_velocity_sigma", "soft_tau",
@@ -119,6 +118,8 @@ class TrackingProblem:
 
     Attributes:
         start: UAV start positions ``(N, 2)`` [m]; heading ``(N,)`` [rad];
+            start_curvature ``(N,)`` [1/m] signed curvature of the incoming
+            path at the start (0: straight; the flown path is G² there);
             altitude ``(N,)`` [m] (constant in flight).
         speed: airspeeds ``(N,)`` [m/s]; max_curvature, max_torsion ``(N,)``
             [1/m]; safety_radius ``(N,)`` [m].
@@ -136,6 +137,7 @@ class TrackingProblem:
 
     start: jax.Array
     heading: jax.Array
+    start_curvature: jax.Array
     altitude: jax.Array
     speed: jax.Array
     max_curvature: jax.Array
@@ -298,8 +300,9 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
         ext = functools.partial(g2_extension, iters=pb.newton_iters)
         return jax.vmap(ext)(p, psi, kappa, m, psim, e, psie, lam)
 
-    # straight start (κ = 0) of half a step: the first extension is planned at t = 0
-    pre0, st0 = straight_plan(pb.start, pb.heading, 0.5 * pb.speed * pb.dt)
+    # the first extension is planned at t = 0 from the start pose (p, ψ, κ0) and
+    # the prior: the flown path is G² with the incoming path there
+    pre0, st0, _ = extend(pb.start, pb.heading, pb.start_curvature, x0)
     carry0 = (pre0, st0, jnp.zeros(N, dt_), x0, P0, tstate, k_loop)
     step_len = pb.speed * pb.dt
 
@@ -381,6 +384,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
             out.update(truth=truth, mean=x, cov=P, visible=vis, position=c,
                        heading=psi, pieces=pieces, piece_starts=pstarts,
                        piece_mask=pmask & alive[:, None])
+        pf, psif, kapf = jax.vmap(plan_pose)(pre2, st2, s2)  # end of this flight
+        out["end_pose"] = jnp.concatenate([pf, psif[:, None], kapf[:, None]], -1)
         carry = (pre2, st2, s2, x, P, target_step(pb.target, ts, pb.dt), key)
         return carry, out
 
