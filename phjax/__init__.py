@@ -138,4 +138,8 @@ from .tracking import simulate_target as simulate_target
 from .tracking import track_target as track_target
 from .tracking import tune_tracking as tune_tracking
 
+# -- the integrated mission (thesis fig 1.2) --
+from .mission import MissionResult as MissionResult
+from .mission import run_mission as run_mission
+
 __version__ = "0.1.0"

@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
         add_track_parser = None
     if add_track_parser is not None:
         add_track_parser(sub)
+    from .mission._cli import add_mission_parser
+
+    add_mission_parser(sub)
     return p
 
 

@@ -281,6 +281,7 @@ def simulate_flight(
     max_events: int = 12,
     obstacle_capacity: int = 4,
     others_samples: int = 32,
+    altitudes=None,
 ) -> FlightResult:
     """Fly a scenario with pop-up obstacles, detecting and replanning (module doc).
 
@@ -296,6 +297,10 @@ def simulate_flight(
         max_events: most detection instants handled (a guard).
         obstacle_capacity: static obstacle capacity of the replans.
         others_samples: time samples of the other vehicles' paths (separation).
+        altitudes: optional ``(n,)`` constant flight altitudes of a planar
+            scenario's vehicles [m]: two vehicles whose altitudes differ by at
+            least the sum of their safety radii are vertically separated, so
+            their replans do not keep them apart in the plane.
 
     Returns:
         :class:`FlightResult`.
@@ -478,8 +483,11 @@ def simulate_flight(
             obstacles = (known + boxes)[-obstacle_capacity:]
             prim = len(obstacles) - len(boxes) + int(np.argmin(clr))
             tt = np.linspace(0.0, max(t_end - now, dt), others_samples)
-            oth = [chains[m].positions(now + tt) for m in range(n) if m != i]
-            ors = [limits[m].safety_radius for m in range(n) if m != i]
+            near = [m for m in range(n) if m != i and (
+                altitudes is None or abs(altitudes[m] - altitudes[i])
+                < limits[m].safety_radius + limits[i].safety_radius)]
+            oth = [chains[m].positions(now + tt) for m in near]
+            ors = [limits[m].safety_radius for m in near]
             res = replan_avoidance(
                 FlightState(p, u, kap),
                 veh[i].goal,

@@ -1,0 +1,449 @@
+"""``run_mission``: the thesis' integrated mission (fig 1.2) from one scenario.
+
+Stages (each reuses the public machinery of its chapter):
+
+1. **plan** offline (:func:`phjax.plan_swarms`): start poses at base B to goal
+   poses at T around the known obstacles, certified; vehicles in one altitude
+   band (:func:`altitude_bands`) are one swarm kept apart in the plane, bands
+   are independent swarms (vertically separated), all in one batched call;
+2. **fly and avoid** (:func:`phjax.simulate_flight`): cameras see the pop-up
+   obstacles, the swarm locates them and replans the vehicles in conflict (G²
+   joins);
+3. **track** (:func:`phjax.track_target`): at ``mission.track_at_s`` the
+   ``mission.trackers`` UAVs nearest the target leave their paths where they
+   are (position, heading and curvature: G²) and chase it cooperatively for
+   ``tracking.duration_s``, at their constant altitudes;
+4. **resume**: each tracker replans from its final pose (G²) to its goal around
+   every known and located obstacle (:func:`phjax.replan_avoidance`); pop-ups
+   still unknown then are met in flight again (stage 2 on the resumed legs);
+5. **certify** the whole flown paths independently of the stages' own checks
+   (:mod:`._certify`).
+
+The flown path of each vehicle is one planar PH-quintic chain at constant
+airspeed from t = 0 (stage pieces concatenated), flown at its altitude.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..planning._scenario import Scenario, ScenarioError
+from ._config import MissionConfig, parse_mission
+
+__all__ = ["MissionResult", "run_mission"]
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionResult:
+    """Outcome of :func:`run_mission` (host-side values).
+
+    Attributes:
+        scenario: the mission :class:`~phjax.Scenario`; config: its
+            :class:`MissionConfig`.
+        plans: the offline :class:`~phjax.PlanResult` of each altitude band;
+        groups: the bands' vehicle indices (:func:`altitude_bands`).
+        flight: the :class:`~phjax.avoidance.FlightResult` of stage 2.
+        tracking: the :class:`~phjax.TrackingResult` (None without a target).
+        trackers: indices of the tracking vehicles.
+        resume: the :class:`~phjax.avoidance.ReplanResult` of each tracker's
+            return leg; resume_flight: stage 2 on those legs (or None).
+        paths: per vehicle, the whole flown planar chain (:class:`~phjax.PHQuintic`
+            of batch ``(n_i,)``); phases: per vehicle ``[(label, t0, t1), ...]``.
+        events: time-ordered events (planner, detections, replans, tracking,
+            resume, arrival).
+        certificate: :func:`._certify.certify_mission` output (margins, metrics).
+        feasible: every constraint certified on the flown paths and every stage
+            feasible.
+        stage_times: wall time of each stage [s].
+    """
+
+    scenario: Scenario
+    config: MissionConfig
+    plans: tuple
+    groups: tuple
+    flight: object
+    tracking: object
+    trackers: tuple
+    resume: tuple
+    resume_flight: object
+    paths: tuple
+    phases: tuple
+    events: tuple
+    certificate: dict
+    feasible: bool
+    stage_times: dict
+
+
+def _stack(segs):
+    from .. import PHQuintic
+
+    return PHQuintic(jnp.stack([s.control_points for s in segs]),
+                     jnp.stack([s.preimage for s in segs]))
+
+
+def _segments(curves, mask=None):
+    """The active segments of a batched curve as a list."""
+    n = curves.control_points.shape[0]
+    idx = range(n) if mask is None else np.flatnonzero(np.asarray(mask))
+    return [jax.tree_util.tree_map(lambda a, k=k: a[k], curves) for k in idx]
+
+
+def _planar_pieces(control_points):
+    """Planar PH quintics from (level) control points ``(n, 6, 2|3)``."""
+    from .. import PHQuintic
+    from ..export._preimage import preimage_from_control_points
+
+    cp = np.asarray(control_points, float)[..., :2]
+    pre = preimage_from_control_points(cp)
+    return _segments(PHQuintic(jnp.asarray(cp), jnp.asarray(pre)))
+
+
+def _tracking_scenario(scenario, cfg: MissionConfig, idx, poses) -> Scenario:
+    """The 3D tracking scenario of vehicles ``idx`` at planar ``poses`` (x, y, ψ)."""
+    d = scenario.to_dict()
+    d["name"] = f"{scenario.name}-tracking"
+    d["dimension"] = 3
+    d["defaults"] = {}
+    d["obstacles"] = []
+    d["options"] = {}
+    for key in ("popups", "mission"):
+        d.pop(key, None)
+    vehicles = []
+    for i, (x, y, psi) in zip(idx, poses, strict=True):
+        v = scenario.vehicles[i]
+        alt = cfg.altitudes[i]
+        c, s = math.cos(psi), math.sin(psi)
+        vehicles.append({
+            "name": v.name,
+            "start": {"position": [x, y, alt], "direction": [c, s, 0.0]},
+            "goal": {"position": [x + 50.0 * c, y + 50.0 * s, alt],
+                     "direction": [c, s, 0.0]},
+            "max_curvature": v.max_curvature,
+            "max_torsion": v.max_curvature,  # level paths have none
+            "safety_radius": v.safety_radius, "speed": v.speed,
+        })
+    d["vehicles"] = vehicles
+    return Scenario.from_dict(d, source=scenario.name)
+
+
+def _validate(scenario: Scenario, cfg: MissionConfig):
+    """Eager checks that need the tracking section as a whole (before any solve)."""
+    if cfg.track_at_s is None:
+        return
+    from ..tracking._config import parse_tracking
+
+    poses = [(v.start.position[0], v.start.position[1],
+              math.atan2(v.start.direction[1], v.start.direction[0]))
+             for v in scenario.vehicles[: cfg.trackers]]
+    try:
+        parse_tracking(_tracking_scenario(scenario, cfg, range(cfg.trackers), poses))
+    except ScenarioError as e:
+        # report against the mission file, not the derived scenario
+        raise ScenarioError(scenario.name, "", str(e).split(": ", 1)[-1]) from None
+
+
+def _end_state(seg):
+    """Position, unit tangent, signed curvature and heading at a segment's end."""
+    from .. import curvature, evaluate
+
+    t1 = jnp.ones((1,), seg.dtype)
+    p = np.asarray(evaluate(seg, t1))[0]
+    d = np.asarray(evaluate(seg, t1, derivative=1))[0]
+    k = float(np.asarray(curvature(seg, t1))[0])
+    u = d / np.linalg.norm(d)
+    return p, u, k, math.atan2(u[1], u[0])
+
+
+def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
+                progress=None, seed: int = 0) -> MissionResult:
+    """Fly the integrated mission of a scenario (module doc): plan, avoid pop-ups,
+    track the target, resume to the goals, certify.
+
+    Args:
+        scenario: a mission :class:`~phjax.Scenario`, a built-in name or a file
+            (None: the built-in ``"mission"``, thesis fig 1.2).
+        plan_config: the offline planner's :class:`~phjax.PlanConfig`
+            (None: its defaults).
+        progress: ``callable(str)`` for stage messages (None: silent).
+        seed: seed of the pop-up measurement noise.
+
+    Returns:
+        :class:`MissionResult`.
+
+    Raises:
+        ScenarioError: an invalid scenario (one line naming the field), before
+            anything is solved.
+    """
+    from ..avoidance import simulate_flight
+    from ..avoidance._simulate import _Chain
+    from ..planning._scenario import load_scenario
+
+    if scenario is None or isinstance(scenario, str):
+        scenario = load_scenario(scenario or "mission")
+    cfg = parse_mission(scenario)
+    _validate(scenario, cfg)
+    say = progress or (lambda msg: None)
+    times = {}
+    n = scenario.num_vehicles
+    veh = scenario.vehicles
+    events = []
+
+    t0 = time.perf_counter()
+    groups = altitude_bands(scenario, cfg)
+    say(f"plan: offline paths around the known obstacles ({len(groups)} altitude "
+        f"band(s): {'; '.join(', '.join(veh[i].name for i in g) for g in groups)})")
+    plans = _plan(scenario, groups, plan_config, progress)
+    times["plan"] = time.perf_counter() - t0
+    plan_ok = all(p.feasible for p in plans)
+    events.append({"time_s": 0.0, "vehicle": None, "kind": "planned",
+                   "feasible": bool(plan_ok)})
+
+    t0 = time.perf_counter()
+    say("fly: cameras on, pop-up obstacles detected and avoided")
+    flight = simulate_flight(scenario, method=cfg.avoid_method,
+                             initial=_initial(plans, groups, n), seed=seed,
+                             altitudes=cfg.altitudes)
+    times["avoid"] = time.perf_counter() - t0
+
+    flown = [_segments(f) for f in flight.flown]
+    chains = [_Chain(_stack(s), np.ones(len(s), bool), 0.0, v.speed)
+              for s, v in zip(flown, veh, strict=True)]
+    arrival = np.array([c.length / c.speed for c in chains])
+    phases = [[("planned", 0.0, float(arrival[i]))] for i in range(n)]
+    trackers: tuple = ()
+    tracking = None
+    resume = ()
+    resume_flight = None
+    keep = {i: math.inf for i in range(n)}  # flight events kept up to this time
+    if cfg.track_at_s is not None:
+        th = cfg.track_at_s
+        tgt = scenario.sections["target"]
+        tstart = np.asarray(tgt.get("start", [0.0, 0.0]), float)
+        if "waypoints" in tgt:
+            tstart = np.asarray(tgt["waypoints"][0], float)
+        flying = [i for i in range(n) if arrival[i] > th]
+        if len(flying) < cfg.trackers:
+            raise ScenarioError(
+                scenario.name, "mission.track_at_s",
+                f"{th:g} s: only {len(flying)} vehicle(s) still flying then (arrivals "
+                f"{', '.join(f'{a:.1f}' for a in arrival)} s), {cfg.trackers} needed")
+        states = {i: chains[i].state(th) for i in flying}
+        dist = {i: float(np.linalg.norm(states[i][0] - tstart)) for i in flying}
+        trackers = tuple(sorted(sorted(flying, key=dist.get)[: cfg.trackers]))
+        poses = [(float(states[i][0][0]), float(states[i][0][1]),
+                  math.atan2(states[i][1][1], states[i][1][0])) for i in trackers]
+        kap0 = np.array([float(states[i][2][0]) for i in trackers])
+
+        t0 = time.perf_counter()
+        say(f"track: {', '.join(veh[i].name for i in trackers)} chase the target "
+            f"from t = {th:g} s")
+        from ..tracking import track_target
+
+        sub = _tracking_scenario(scenario, cfg, trackers, poses)
+        tracking = _track(track_target, sub, cfg, kap0)
+        times["track"] = time.perf_counter() - t0
+        dur = float(tracking.times[-1] + (tracking.times[1] - tracking.times[0]))
+        t_res = th + dur
+        for j, i in enumerate(trackers):
+            before, _ = chains[i].cut(th)
+            segs = tracking.vehicles[j]["segments"]
+            pieces = _planar_pieces([s["control_points"] for s in segs])
+            flown[i] = before + pieces
+            keep[i] = th
+            phases[i] = [("planned", 0.0, th), ("tracking", th, t_res)]
+        events.append({"time_s": th, "vehicle": None, "kind": "tracking-started",
+                       "trackers": [veh[i].name for i in trackers],
+                       "target": tstart.tolist()})
+        events.append({"time_s": t_res, "vehicle": None, "kind": "tracking-ended",
+                       "metrics": tracking.metrics})
+
+        t0 = time.perf_counter()
+        say("resume: trackers replan to their goals")
+        resume, resume_flight, legs = _resume(scenario, cfg,
+                                              _kept(flight, scenario, keep), trackers,
+                                              [flown[i][-1] for i in trackers], t_res,
+                                              seed)
+        times["resume"] = time.perf_counter() - t0
+        for j, i in enumerate(trackers):
+            flown[i] = flown[i] + legs[j]
+            length = sum(float(x) for x in _lengths(legs[j]))
+            phases[i].append(("resumed", t_res, t_res + length / veh[i].speed))
+            events.append({"time_s": t_res, "vehicle": veh[i].name, "kind": "resumed",
+                           "feasible": bool(resume[j].feasible),
+                           "reason": resume[j].reason,
+                           "length": float(resume[j].length)})
+        if resume_flight is not None:
+            for e in resume_flight.events:
+                events.append(dict(e, time_s=t_res + e["time_s"]))
+
+    # the trackers' own detections and clearances after the hand-over did not
+    # happen (they were no longer on those paths): only the kept events count
+    events.extend(_kept(flight, scenario, keep))
+    paths = tuple(_stack(s) for s in flown)
+
+    t0 = time.perf_counter()
+    say("certify: curvature, G2 joins, clearance and separation on the flown paths")
+    from ._certify import certify_mission
+
+    cert = certify_mission(scenario, cfg, paths)
+    times["certify"] = time.perf_counter() - t0
+    for i, v in enumerate(veh):
+        events.append({"time_s": float(cert["arrival_times"][i]), "vehicle": v.name,
+                       "kind": "arrived"})
+    stages_ok = bool(plan_ok) and bool(all(r.feasible for r in flight.replans))
+    if tracking is not None:
+        stages_ok &= bool(tracking.metrics["feasible"])
+        stages_ok &= bool(all(r.feasible for r in resume))
+    feasible = bool(cert["feasible"] and stages_ok)
+    return MissionResult(
+        scenario=scenario, config=cfg, plans=tuple(plans), groups=groups,
+        flight=flight, tracking=tracking,
+        trackers=trackers, resume=tuple(resume), resume_flight=resume_flight,
+        paths=paths, phases=tuple(tuple(p) for p in phases),
+        events=tuple(sorted(events, key=lambda e: e["time_s"])), certificate=cert,
+        feasible=feasible, stage_times=times)
+
+
+def _kept(flight, scenario, keep):
+    out = []
+    for e in flight.events:
+        i = scenario.vehicle_names.index(e["vehicle"]) if e.get("vehicle") else None
+        if i is not None and math.isfinite(keep[i]) and (
+                e["time_s"] > keep[i] or e["kind"] == "cleared"):
+            continue
+        out.append(dict(e))
+    return out
+
+
+def altitude_bands(scenario, cfg: MissionConfig) -> tuple:
+    """Vehicles that must keep apart in the plane: connected groups of vehicles
+    whose altitudes differ by less than the sum of their safety radii (two
+    vehicles further apart vertically cannot collide at constant altitudes)."""
+    veh = scenario.vehicles
+    n = len(veh)
+    label = list(range(n))
+
+    def root(i):
+        while label[i] != i:
+            i = label[i]
+        return i
+
+    for i in range(n):
+        for j in range(i + 1, n):
+            if abs(cfg.altitudes[i] - cfg.altitudes[j]) < (
+                    veh[i].safety_radius + veh[j].safety_radius):
+                label[root(j)] = root(i)
+    groups = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    return tuple(tuple(g) for g in groups.values())
+
+
+def _plan(scenario, groups, plan_config, progress):
+    """Plan every altitude band as its own swarm, all in one batched call."""
+    from .. import plan_swarm, plan_swarms
+
+    if len(groups) == 1:
+        return [plan_swarm(scenario, config=plan_config, progress=progress)]
+    d = scenario.to_dict()
+    subs = []
+    for k, g in enumerate(groups):
+        dk = dict(d, name=f"{scenario.name}-band{k}",
+                  vehicles=[d["vehicles"][i] for i in g])
+        subs.append(Scenario.from_dict(dk, source=scenario.name))
+    return plan_swarms(subs, config=plan_config, progress=progress)
+
+
+def _initial(plans, groups, n):
+    """The bands' plans as one ``(curves (n, K), segment_mask (n, K))``."""
+    K = max(int(p.segment_mask.shape[1]) for p in plans)
+    cp, pre, mask = [None] * n, [None] * n, [None] * n
+    for p, g in zip(plans, groups, strict=True):
+        c = np.asarray(p.curves.control_points)
+        w = np.asarray(p.curves.preimage)
+        m = np.asarray(p.segment_mask)
+        pad = K - m.shape[1]
+        for j, i in enumerate(g):
+            cp[i] = np.concatenate([c[j], np.repeat(c[j][-1:], pad, 0)])
+            pre[i] = np.concatenate([w[j], np.repeat(w[j][-1:], pad, 0)])
+            mask[i] = np.concatenate([m[j], np.zeros(pad, bool)])
+    from .. import PHQuintic
+
+    return PHQuintic(jnp.asarray(np.stack(cp)), jnp.asarray(np.stack(pre))), np.stack(
+        mask)
+
+
+def _lengths(segs):
+    from .. import arc_length
+
+    return np.asarray(arc_length(_stack(segs))) if segs else np.zeros(0)
+
+
+def _track(track_target, sub, cfg, kap0):
+    import inspect
+
+    kw = {}
+    if "start_curvature" in inspect.signature(track_target).parameters:
+        kw["start_curvature"] = kap0
+    return track_target(sub, method=cfg.track_method, runs=1, **kw)
+
+
+def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
+    """Replan each tracker from its final pose to its goal (G²); fly the legs
+    through the pop-ups nobody has located yet."""
+    from ..avoidance import (
+        AvoidanceLimits,
+        FlightState,
+        replan_avoidance,
+        simulate_flight,
+    )
+    from ..avoidance._simulate import parse_popups
+    from ..planning import Obstacle
+
+    veh = scenario.vehicles
+    located = {}
+    for e in kept_events:
+        if e["kind"] == "detected" and e["time_s"] <= t_res:
+            located[e["obstacle"]] = (e["lo"], e["hi"])
+    boxes = [Obstacle("box", min=tuple(lo), max=tuple(hi))
+             for lo, hi in located.values()]
+    obstacles = list(scenario.obstacles) + boxes
+    res = []
+    for j, i in enumerate(trackers):
+        p, u, k, _ = _end_state(last[j])
+        lim = AvoidanceLimits.from_vehicle(veh[i])
+        res.append(replan_avoidance(FlightState(p, u, np.array([k])), veh[i].goal,
+                                    obstacles, lim, method=cfg.avoid_method,
+                                    obstacle_capacity=max(4, len(obstacles))))
+    legs = [_segments(r.curves, r.segment_mask) for r in res]
+    popups = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
+    left = [k for k in range(len(popups)) if k not in located]
+    if not left:
+        return res, None, legs
+    # the resumed legs meet the pop-ups still unknown: stage 2 on them
+    d = scenario.to_dict()
+    d["name"] = f"{scenario.name}-resume"
+    d["vehicles"] = [dict(d["vehicles"][i]) for i in trackers]
+    for j, vd in enumerate(d["vehicles"]):
+        p, u, _, _ = _end_state(last[j])
+        vd["start"] = {"position": p.tolist(), "direction": u.tolist()}
+    d["obstacles"] = [o for o in d["obstacles"]] + [
+        {"kind": "box", "min": list(b.min), "max": list(b.max)} for b in boxes]
+    raw = scenario.sections["popups"]
+    d["popups"] = [dict(raw[k], appears_at_s=max(0.0, float(
+        raw[k].get("appears_at_s", 0.0)) - t_res)) for k in left]
+    d.pop("mission", None)
+    sub = Scenario.from_dict(d, source=scenario.name)
+    K = max(int(r.segment_mask.shape[0]) for r in res)
+    curves = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[r.curves for r in res])
+    mask = np.stack([np.asarray(r.segment_mask) for r in res])
+    assert mask.shape[1] == K
+    fl = simulate_flight(sub, method=cfg.avoid_method, initial=(curves, mask),
+                         seed=seed + 1)
+    return res, fl, [_segments(f) for f in fl.flown]

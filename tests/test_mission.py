@@ -1,0 +1,194 @@
+"""The integrated mission: `[mission]` validation, altitude bands and the
+independent certificate of flown paths (against closed forms)."""
+
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import phjax as P
+from phjax.mission import certify_mission, parse_mission
+from phjax.mission._run import altitude_bands
+from phjax.planning._scenario import ScenarioError
+
+
+def _mission(**mission):
+    d = P.load_scenario("mission").to_dict()
+    d["mission"] = {**d["mission"], **mission}
+    return d
+
+
+def _load(d):
+    return P.Scenario.from_dict(d, source="m.toml")
+
+
+def test_builtin_mission_parses():
+    cfg = parse_mission(P.load_scenario("mission"))
+    assert cfg.altitudes == (40.0, 50.0, 60.0)
+    assert cfg.trackers == 2 and cfg.track_at_s == 12.0
+    assert cfg.avoid_method == "gradient" and cfg.track_method == "gradient"
+    assert "mission" in P.list_builtin_scenarios()
+
+
+@pytest.mark.parametrize(
+    "change, field, words",
+    [
+        (dict(altitudes_m=[40.0, 50.0]), "mission.altitudes_m", "(3 numbers), got 2"),
+        (dict(altitudes_m=[40.0, -5.0, 60.0]), "mission.altitudes_m[1]", "positive"),
+        (dict(trackers=4), "mission.trackers", "at most 3"),
+        (dict(trackers=0), "mission.trackers", "at least 1"),
+        (dict(avoid_method="fast"), "mission.avoid_method", "curvature, thesis"),
+        (dict(track_method="orbitz"), "mission.track_method", "thesis, orbit"),
+        (dict(track_at_s=-1.0), "mission.track_at_s", ">= 0"),
+        (dict(wobble=1), "mission.wobble", "unknown key"),
+    ],
+)
+def test_bad_mission_fields_name_the_field(change, field, words):
+    with pytest.raises(ScenarioError) as e:
+        parse_mission(_load(_mission(**change)))
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("mission: ") and field in msg
+    assert words in msg
+
+
+def test_target_and_track_time_go_together():
+    d = _mission()
+    d.pop("target")
+    with pytest.raises(ScenarioError, match="mission.track_at_s needs"):
+        parse_mission(_load(d))
+    d = _mission()
+    d["mission"].pop("track_at_s")
+    with pytest.raises(ScenarioError, match="mission.track_at_s: missing"):
+        parse_mission(_load(d))
+    d = _mission()
+    d["target"]["speed"] = 20.0
+    with pytest.raises(ScenarioError, match="target.speed"):
+        parse_mission(_load(d))
+    d = _mission()
+    d["dimension"] = 3
+    for v in d["vehicles"]:
+        for w in ("start", "goal"):
+            v[w]["position"] = v[w]["position"] + [40.0]
+            v[w]["direction"] = v[w]["direction"] + [0.0]
+    for o in d["obstacles"]:
+        o["min"], o["max"] = o["min"] + [0.0], o["max"] + [80.0]
+    d.pop("popups")
+    d["defaults"]["max_torsion"] = 0.1
+    with pytest.raises(ScenarioError, match="dimension: a mission is planar"):
+        parse_mission(_load(d))
+
+
+def test_bad_tracking_section_is_reported_before_solving():
+    from phjax.mission._run import _validate
+
+    d = _mission()
+    d["tracking"]["duration_s"] = -3.0
+    s = _load(d)
+    with pytest.raises(ScenarioError, match="tracking.duration_s") as e:
+        _validate(s, parse_mission(s))
+    assert str(e.value).startswith("mission: ")
+
+
+@pytest.mark.parametrize(
+    "alts, bands",
+    [
+        ((40.0, 50.0, 60.0), ((0,), (1,), (2,))),
+        ((40.0, 42.0, 60.0), ((0, 1), (2,))),  # 2 m apart < 2 + 2: one band
+        ((40.0, 43.9, 47.8), ((0, 1, 2),)),  # chained
+        ((50.0, 50.0, 50.0), ((0, 1, 2),)),
+        ((40.0, 60.0, 41.0), ((0, 2), (1,))),
+    ],
+)
+def test_altitude_bands(alts, bands):
+    s = P.load_scenario("mission")
+    cfg = parse_mission(_load(_mission(altitudes_m=list(alts))))
+    assert altitude_bands(s, cfg) == bands
+
+
+# ------------------------------------------------------------------ certificate
+
+
+def _line(p0, p1, n=1):
+    """A straight planar chain of ``n`` PH quintics from p0 to p1 (exact)."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    cps = []
+    for k in range(n):
+        a = p0 + (p1 - p0) * k / n
+        b = p0 + (p1 - p0) * (k + 1) / n
+        cps.append(a + np.linspace(0.0, 1.0, 6)[:, None] * (b - a))
+    cp = np.stack(cps)
+    pre = P.preimage_from_control_points(cp)
+    return P.PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
+
+
+def _scenario(alts, obstacles=(), popups=()):
+    d = {
+        "name": "c", "dimension": 2,
+        "defaults": {"max_curvature": 0.1, "safety_radius": 2.0, "speed": 10.0},
+        "vehicles": [
+            {"name": "A", "start": {"position": [0, 0], "heading_deg": 0},
+             "goal": {"position": [100, 0], "heading_deg": 0}},
+            {"name": "B", "start": {"position": [0, 6], "heading_deg": 0},
+             "goal": {"position": [100, 6], "heading_deg": 0}},
+        ],
+        "obstacles": list(obstacles),
+        "popups": list(popups),
+        "mission": {"altitudes_m": list(alts)},
+        "options": {"equal_length": False},
+    }
+    s = P.Scenario.from_dict(d, source="c")
+    return s, parse_mission(s)
+
+
+def test_certificate_against_closed_forms():
+    box = {"kind": "box", "min": [40.0, -10.0], "max": [60.0, -5.0]}
+    pop = {"kind": "circle", "center": [70.0, 9.0], "radius": 2.5}
+    s, cfg = _scenario([40.0, 45.0], [box], [pop])
+    paths = (_line([0, 0], [100, 0], 3), _line([0, 3], [50, 3], 2))
+    c = certify_mission(s, cfg, paths)
+    h = 10.0 * c["sample_dt_s"] / 2
+    np.testing.assert_allclose(c["lengths"], [100.0, 50.0], rtol=1e-12)
+    np.testing.assert_allclose(c["arrival_times"], [10.0, 5.0], rtol=1e-12)
+    assert max(c["max_curvature"]) < 1e-9
+    assert np.max(c["joins"]) < 1e-9
+    # clearance: A is 5 m from the box and 6.5 m from the pop-up circle; B
+    # (y = 3, x <= 50) is 8 m from the box and hypot(20, 6) - 2.5 from the pop-up
+    np.testing.assert_allclose(c["clearance"], [5.0 - h, 8.0 - h], atol=1e-9)
+    np.testing.assert_allclose(c["popup_clearance"], [6.5 - h - 2.0], atol=1e-9)
+    # separation: side by side 3 m apart in the plane, 5 m in height
+    np.testing.assert_allclose(c["min_planar_separation"], 3.0, atol=1e-9)
+    np.testing.assert_allclose(c["min_separation"], math.hypot(3.0, 5.0) - 10.0 * 0.01,
+                               atol=1e-9)
+    assert c["feasible"] and c["margins"]["separation"] > 0
+    json.dumps(c)  # JSON-able
+
+
+def test_certificate_catches_violations():
+    box = {"kind": "box", "min": [40.0, -1.0], "max": [60.0, 1.0]}
+    s, cfg = _scenario([40.0, 42.0], [box])
+    kink, rest = _line([0, 0], [50, 10]), _line([50, 10], [100, 0])
+    a = P.PHQuintic(jnp.concatenate([kink.control_points, rest.control_points]),
+                    jnp.concatenate([kink.preimage, rest.preimage]))
+    b = _line([0, 3], [100, 3], 1)
+    c = certify_mission(s, cfg, (a, b))
+    m = c["margins"]
+    assert m["join_tangent"] < 0  # the corner of A at (50, 10)
+    assert m["join_position"] > 0 and m["curvature"] > 0
+    # oracle: both fly straight pieces at 10 m/s; dense closed-form positions
+    t = np.linspace(0.0, 10.0, 200001)
+    l1 = math.hypot(50, 10)
+    u1, u2 = np.array([50, 10]) / l1, np.array([50, -10]) / l1
+    s_ = 10.0 * t[:, None]
+    pa = np.where(s_ <= l1, s_ * u1, np.array([50, 10]) + (s_ - l1) * u2)
+    pb = np.array([0.0, 3.0]) + s_ * np.array([1.0, 0.0])
+    d = np.hypot(np.linalg.norm(pa - pb, axis=-1), 2.0).min()
+    slack = 20.0 * c["sample_dt_s"] / 2
+    assert d - 4 - slack / 100 - 1e-9 <= m["separation"] <= d - 4 + 1e-9
+    assert m["separation"] < 0  # A crosses B's lane 2 m below it
+    # B runs 2 m above the box: exactly the safety radius; the refined bound
+    # is short by a hundredth of the coarse sampling slack only
+    np.testing.assert_allclose(m["clearance"], -10.0 * c["sample_dt_s"] / 2 / 100,
+                               atol=1e-9)
+    assert not c["feasible"]
