@@ -192,3 +192,40 @@ def test_certificate_catches_violations():
     np.testing.assert_allclose(m["clearance"], -10.0 * c["sample_dt_s"] / 2 / 100,
                                atol=1e-9)
     assert not c["feasible"]
+
+
+def test_atomic_outputs_get_the_umask_mode(tmp_path):
+    """Written files are readable like any other (mkstemp's 0600 is not kept)."""
+    import os
+
+    from phjax import _io
+
+    old = os.umask(0o022)
+    try:
+        p = _io.atomic_write_text(tmp_path / "report.md", "x")
+    finally:
+        os.umask(old)
+    assert os.stat(p).st_mode & 0o777 == 0o644
+
+
+@pytest.mark.skipif(not __import__("os").environ.get("PHJAX_SLOW_TESTS"),
+                    reason="end-to-end mission (~4 min of compiles on 2 cores): "
+                    "set PHJAX_SLOW_TESTS=1")
+def test_cli_mission_end_to_end(tmp_path):
+    """`phjax mission` writes the report, figures and GIF; the report's paths
+    load back through the exporter and its certificate agrees with them."""
+    from phjax.cli import main
+
+    rc = main(["mission", "--out", str(tmp_path)])
+    rep = json.loads((tmp_path / "report.json").read_text())
+    assert rc == (0 if rep["feasible"] else 1)
+    for name in ("report.md", "mission.png", "curvature.png", "separation.png",
+                 "tracking.png", "mission.gif"):
+        assert (tmp_path / name).stat().st_size > 0
+    paths = P.load_paths(str(tmp_path / "report.json"))
+    lengths = [p.length for p in paths]
+    np.testing.assert_allclose(lengths, [v["length"] for v in rep["vehicles"]],
+                               rtol=1e-9)
+    assert {e["kind"] for e in rep["events"]} >= {"planned", "detected",
+                                                  "tracking-started", "resumed",
+                                                  "arrived"}

@@ -201,7 +201,7 @@ def save_figures(res, out) -> list[str]:
     return paths
 
 
-def save_animation(res, out, *, frames: int = 90, fps: int = 12) -> str:
+def save_animation(res, out, *, frames: int = 72, fps: int = 12) -> str:
     """Write ``out/mission.gif``: the swarm flying, the target moving, pop-ups
     filled once detected. Atomic (temporary file, then rename)."""
     import matplotlib
