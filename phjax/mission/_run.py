@@ -246,7 +246,8 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
         from ..tracking import track_target
 
         sub = _tracking_scenario(scenario, cfg, trackers, poses)
-        tracking = _track(track_target, sub, cfg, kap0)
+        tracking = track_target(sub, method=cfg.track_method, runs=1,
+                                start_curvature=kap0)
         times["track"] = time.perf_counter() - t0
         dur = float(tracking.times[-1] + (tracking.times[1] - tracking.times[0]))
         t_res = th + dur
@@ -385,15 +386,6 @@ def _lengths(segs):
     return np.asarray(arc_length(_stack(segs))) if segs else np.zeros(0)
 
 
-def _track(track_target, sub, cfg, kap0):
-    import inspect
-
-    kw = {}
-    if "start_curvature" in inspect.signature(track_target).parameters:
-        kw["start_curvature"] = kap0
-    return track_target(sub, method=cfg.track_method, runs=1, **kw)
-
-
 def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     """Replan each tracker from its final pose to its goal (G²); fly the legs
     through the pop-ups nobody has located yet."""
@@ -440,10 +432,8 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
         raw[k].get("appears_at_s", 0.0)) - t_res)) for k in left]
     d.pop("mission", None)
     sub = Scenario.from_dict(d, source=scenario.name)
-    K = max(int(r.segment_mask.shape[0]) for r in res)
     curves = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[r.curves for r in res])
     mask = np.stack([np.asarray(r.segment_mask) for r in res])
-    assert mask.shape[1] == K
     fl = simulate_flight(sub, method=cfg.avoid_method, initial=(curves, mask),
                          seed=seed + 1)
     return res, fl, [_segments(f) for f in fl.flown]
