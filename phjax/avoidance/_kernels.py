@@ -80,8 +80,17 @@ _CORRIDOR = ROUTE_NAMES.index("corridor")
         "penalty_start",
         "penalty_end",
         "al",
+        "quick",
     ],
-    meta_fields=["num_samples", "certify_samples", "solver", "num_steps", "top"],
+    meta_fields=[
+        "num_samples",
+        "certify_samples",
+        "solver",
+        "num_steps",
+        "top",
+        "num_starts",
+        "screen_steps",
+    ],
 )
 @dataclasses.dataclass(frozen=True)
 class GradientConfig:
@@ -102,7 +111,17 @@ class GradientConfig:
             (:func:`phjax.planning._auglag.minimize_constrained`, L-BFGS inner
             solves: far slower to compile and run here, see the README).
         num_steps: LM iterations (static).
-        top: candidates certified exactly, best solve objectives first (static).
+        top: candidates certified exactly, best solve objectives first, the
+            first that certifies wins (static).
+        num_starts: initialisations kept after screening (static, ``"lm"``;
+            at least the number of initialisations: no screening).
+        screen_steps: LM steps every initialisation takes before the
+            ``num_starts`` of least penalised cost are kept (static).
+        quick: the first pass (``"auto"``: :func:`quick_config`, a screened
+            solve: 2 of the initialisations after 3 LM steps, 12 samples, 32
+            steps); when its best candidate does not certify, this config's own
+            full solve runs (its compile happens at the first such case). None:
+            the full solve only. Both passes end in the same exact certificate.
     """
 
     length_weight: float | jax.Array = 1.0
@@ -111,11 +130,38 @@ class GradientConfig:
     penalty_start: float | jax.Array = 10.0
     penalty_end: float | jax.Array = 1e6
     al: object = None
+    quick: object = "auto"
     num_samples: int = 24
     certify_samples: int = 2000
     solver: str = "lm"
     num_steps: int = 40
     top: int = 3
+    num_starts: int = 64
+    screen_steps: int = 8
+
+    def __post_init__(self):
+        if isinstance(self.quick, str):
+            if self.quick != "auto":
+                raise ValueError(
+                    f"`quick` must be 'auto', None or a GradientConfig, got "
+                    f"{self.quick!r}"
+                )
+            object.__setattr__(self, "quick", quick_config())
+        elif self.quick is not None and not isinstance(self.quick, GradientConfig):
+            raise ValueError(
+                f"`quick` must be 'auto', None or a GradientConfig, got "
+                f"{type(self.quick).__name__}"
+            )
+
+
+def quick_config() -> GradientConfig:
+    """The fast first pass of the default :class:`GradientConfig` (no
+    ``quick`` of its own): every initialisation takes 3 LM steps, the 2 of
+    least penalised cost take the other 29, 12 Gauss–Legendre samples per
+    segment, the best 2 are certified."""
+    return GradientConfig(
+        quick=None, num_samples=12, num_steps=32, top=2, num_starts=2, screen_steps=3
+    )
 
 
 def _al_default():
@@ -645,14 +691,20 @@ def _project_equalities(x, equality, steps=6):
     return unravel(jax.lax.fori_loop(0, steps, body, z))
 
 
-def _lm_solve(terms, x0, cfg):
-    """Penalty-continuation Levenberg–Marquardt on the residuals
-    ``[sqrt(objective), sqrt(ρ) relu(g), sqrt(ρ) h]`` with ``ρ`` growing
-    geometrically from ``penalty_start`` to ``penalty_end`` over ``num_steps``;
-    each step tries three dampings at once and keeps the best decrease."""
-    z0, unravel = ravel_pytree(x0)
-    dtype = z0.dtype
+def _lm_schedule(cfg, dtype):
+    """The penalty continuation ``ρ_0 .. ρ_{num_steps - 1}`` (geometric) and the
+    damping floor (float32: a smaller final penalty and a larger floor keep
+    ``JᵀJ`` solvable)."""
+    single = jnp.finfo(dtype).eps > 1e-10
+    p_end = jnp.minimum(cfg.penalty_end, 1e4) if single else cfg.penalty_end
+    lam_min = 1e-4 if single else 1e-9
+    rhos = jnp.exp(
+        jnp.linspace(jnp.log(cfg.penalty_start), jnp.log(p_end), cfg.num_steps)
+    ).astype(dtype)
+    return rhos, lam_min
 
+
+def _lm_residual(terms, unravel):
     def resid(z, rho):
         f, g, h = terms(unravel(z))
         sr = jnp.sqrt(rho)
@@ -665,14 +717,16 @@ def _lm_solve(terms, x0, cfg):
         c = jnp.sum(r * r)
         return jnp.where(jnp.isfinite(c), c, jnp.inf)
 
+    return resid, cost
+
+
+def _lm_steps(terms, unravel, z0, lam0, rhos, lam_min):
+    """Levenberg–Marquardt on ``[sqrt(objective), sqrt(ρ) relu(g), sqrt(ρ) h]``,
+    one step per ``ρ`` of ``rhos``; each step tries two dampings at once and
+    keeps the best decrease. Returns ``(z, λ)``."""
+    resid, cost = _lm_residual(terms, unravel)
+    dtype = z0.dtype
     n = z0.shape[0]
-    single = jnp.finfo(dtype).eps > 1e-10
-    # float32: a smaller final penalty and a damping floor keep J^T J solvable
-    p_end = jnp.minimum(cfg.penalty_end, 1e4) if single else cfg.penalty_end
-    lam_min = 1e-4 if single else 1e-9
-    rhos = jnp.exp(
-        jnp.linspace(jnp.log(cfg.penalty_start), jnp.log(p_end), cfg.num_steps)
-    ).astype(dtype)
     damp = jnp.asarray([0.2, 5.0], dtype)
 
     def step(carry, rho):
@@ -699,33 +753,89 @@ def _lm_solve(terms, x0, cfg):
         lam2 = jnp.clip(lam2, lam_min, 1e9)
         return (z2, lam2), None
 
-    (z, _), _ = jax.lax.scan(step, (z0, jnp.asarray(1e-2, dtype)), rhos)
+    (z, lam), _ = jax.lax.scan(step, (z0, lam0), rhos)
+    return z, lam
+
+
+def _lm_solve(terms, x0, cfg):
+    """Penalty-continuation Levenberg–Marquardt (all ``num_steps`` steps on one
+    initialisation; the kernel itself screens, see :func:`_gradient_kernel`)."""
+    z0, unravel = ravel_pytree(x0)
+    rhos, lam_min = _lm_schedule(cfg, z0.dtype)
+    z, _ = _lm_steps(terms, unravel, z0, jnp.asarray(1e-2, z0.dtype), rhos, lam_min)
     return unravel(z), jnp.asarray(cfg.num_steps, jnp.int32)
 
 
 def _gradient_kernel(case, cfg: GradientConfig):
+    """Several initialisations, screened: every one takes the first
+    ``screen_steps`` LM steps of the penalty continuation, the ``num_starts``
+    of least penalised cost then take the remaining steps (``solver="lm"``);
+    the ``top`` best by sampled feasibility and objective go to the certificate.
+    ``solver="auglag"`` solves every initialisation fully."""
     pts, dirs, codes, valid = _initial_points(case)
     x0 = jax.vmap(lambda p, d: _x0(case, p, d))(pts, dirs)
+    branches = jax.vmap(lambda x: _chain_from_x(x, case)[1])(x0)
+    n_init = codes.shape[0]
 
-    def solve_one(x):
-        _, branch = _chain_from_x(x, case)
-        obj, ineq, eq, terms = _constraint_fns(case, cfg, branch)
-        if cfg.solver == "auglag":
-            from ..planning._auglag import minimize_constrained
+    def fns(branch):
+        return _constraint_fns(case, cfg, branch)
 
-            al = _al_default() if cfg.al is None else cfg.al
-            res = minimize_constrained(obj, x, inequality=ineq, equality=eq, config=al)
-            xs, iters = res.x, res.iterations
-        elif cfg.solver == "lm":
-            xs, iters = _lm_solve(terms, x, cfg)
-        else:
-            raise ValueError(f"`solver` must be 'lm' or 'auglag', got {cfg.solver!r}")
+    def finish(xs, branch):
+        _, _, eq, terms = fns(branch)
         xs = _project_equalities(xs, eq)
         curves, _ = _chain_from_x(xs, case, branch)
         f, g, _ = terms(xs)
-        return curves, jnp.max(jax.nn.relu(g)), f, iters
+        return curves, jnp.max(jax.nn.relu(g)), f
 
-    curves, viol, score, iters = jax.vmap(solve_one)(x0)
+    if cfg.solver == "auglag":
+        from ..planning._auglag import minimize_constrained
+
+        al = _al_default() if cfg.al is None else cfg.al
+
+        def solve_al(x, branch):
+            obj, ineq, eq, _ = fns(branch)
+            res = minimize_constrained(obj, x, inequality=ineq, equality=eq, config=al)
+            return res.x, res.iterations
+
+        xs, iters = jax.vmap(solve_al)(x0, branches)
+        total_iters = jnp.sum(iters)
+        keep = jnp.arange(n_init)
+    elif cfg.solver == "lm":
+        z0 = jax.vmap(lambda x: ravel_pytree(x)[0])(x0)
+        unravel = ravel_pytree(jax.tree_util.tree_map(lambda a: a[0], x0))[1]
+        dtype = z0.dtype
+        rhos, lam_min = _lm_schedule(cfg, dtype)
+        n_screen = max(1, min(cfg.screen_steps, cfg.num_steps))
+        n_keep = max(1, min(cfg.num_starts, n_init))
+        lam0 = jnp.full((n_init,), 1e-2, dtype)
+
+        def run(z, lam, branch, rr):
+            return _lm_steps(fns(branch)[3], unravel, z, lam, rr, lam_min)
+
+        if n_keep < n_init:
+            z1, lam1 = jax.vmap(lambda z, l, b: run(z, l, b, rhos[:n_screen]))(
+                z0, lam0, branches
+            )
+            rho_s = rhos[n_screen - 1]
+            c1 = jax.vmap(
+                lambda z, b: _lm_residual(fns(b)[3], unravel)[1](z, rho_s)
+            )(z1, branches)
+            c1 = jnp.where(valid & jnp.isfinite(c1), c1, jnp.inf)
+            keep = jnp.argsort(c1)[:n_keep]
+            rest = rhos[n_screen:]
+            total_iters = n_init * n_screen + n_keep * rest.shape[0]
+        else:
+            z1, lam1, keep, rest = z0, lam0, jnp.arange(n_init), rhos
+            total_iters = n_init * cfg.num_steps
+        take = lambda a: a[keep]  # noqa: E731
+        z2, _ = jax.vmap(lambda z, l, b: run(z, l, b, rest))(
+            take(z1), take(lam1), take(branches)
+        )
+        xs = jax.vmap(unravel)(z2)
+        branches, codes, valid = take(branches), take(codes), take(valid)
+    else:
+        raise ValueError(f"`solver` must be 'lm' or 'auglag', got {cfg.solver!r}")
+    curves, viol, score = jax.vmap(finish)(xs, branches)
     viol = jnp.where(valid & jnp.isfinite(viol), viol, jnp.inf)
     score = jnp.where(jnp.isfinite(score), score, jnp.inf)
     # rank: sampled-feasible first (by objective), then by violation
@@ -736,7 +846,7 @@ def _gradient_kernel(case, cfg: GradientConfig):
     return (
         picked,
         jnp.ones((top, K), bool),
-        jnp.sum(iters).astype(jnp.int32),
+        jnp.asarray(total_iters, jnp.int32),
         codes[order],
         jnp.isfinite(rank_key[order]),
     )
@@ -767,15 +877,46 @@ def propose(case, cfg: GradientConfig, method: str):
 
 
 def certify_candidates(curves, masks, usable, case, num_samples: int = 2000):
-    """Certify candidates ``(C, K)`` and pick the first feasible one (else the
-    least violating): dict of the chosen chain, its margins and the count of
-    certified candidates."""
-    margins, energy, length = jax.vmap(
-        lambda c, m: certify_chain(c, m, case, num_samples)
-    )(curves, masks)
-    ok = jax.vmap(lambda m: _feasible(m)[0])(margins) & usable
+    """Certify candidates ``(C, K)`` in order and pick the first feasible one
+    (else the least violating): dict of the chosen chain, its margins and the
+    count of certified candidates among those checked. The candidates come
+    best first, so the loop stops at the first that certifies (unbatched: the
+    rest are never certified; under ``vmap`` until every case has one)."""
+    c = masks.shape[0]
+    dtype = case.start.dtype
+
+    def check(i):
+        pick = jax.tree_util.tree_map(lambda a: a[i], curves)
+        return certify_chain(pick, masks[i], case, num_samples)
+
+    def cond(state):
+        i, found = state[0], state[1]
+        return (i < c) & ~found
+
+    def body(state):
+        i, _, margins, energy, length = state
+        m, e, ln = check(i)
+        ok = _feasible(m)[0] & usable[i]
+        return (
+            i + 1,
+            ok,
+            margins.at[i].set(m),
+            energy.at[i].set(e),
+            length.at[i].set(ln),
+        )
+
+    init = (
+        jnp.asarray(0, jnp.int32),
+        jnp.asarray(False),
+        jnp.full((c, len(MARGIN_NAMES)), -jnp.inf, dtype),
+        jnp.full((c,), jnp.inf, dtype),
+        jnp.full((c,), jnp.inf, dtype),
+    )
+    n_checked, _, margins, energy, length = jax.lax.while_loop(cond, body, init)
+    checked = jnp.arange(c) < n_checked
+    ok = jax.vmap(lambda m: _feasible(m)[0])(margins) & usable & checked
     cviol = jnp.sum(jax.nn.relu(-jnp.where(jnp.isfinite(margins), margins, -1e9)), -1)
-    cviol = jnp.where(usable, cviol, jnp.inf)
+    cviol = jnp.where(usable & checked, cviol, jnp.inf)
     best = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmin(cviol))
     take = lambda a: a[best]  # noqa: E731
     return {
@@ -789,12 +930,36 @@ def certify_candidates(curves, masks, usable, case, num_samples: int = 2000):
     }
 
 
+def full_config(cfg: GradientConfig) -> GradientConfig:
+    """``cfg`` without its quick first pass."""
+    return dataclasses.replace(cfg, quick=None)
+
+
 def replan_kernel(case, cfg: GradientConfig, method: str):
-    """One replan (unbatched; ``jax.vmap`` over cases, ``jax.jit`` the caller):
-    :func:`propose` then :func:`certify_candidates`, plus ``iterations`` and
-    ``route`` (index into :data:`ROUTE_NAMES`)."""
+    """One replan pass (unbatched; ``jax.vmap`` over cases, ``jax.jit`` the
+    caller) with exactly ``cfg``'s settings (``cfg.quick`` is not looked at: the
+    callers escalate, :func:`phjax.avoidance.replan_avoidance`): :func:`propose`
+    then :func:`certify_candidates`, plus ``iterations``, ``route`` (index into
+    :data:`ROUTE_NAMES`) and the chosen chain's exact per-segment
+    ``segment_length``, ``segment_energy`` (accurate graded rule) and
+    ``segment_max_curvature`` (masked segments excluded by the caller)."""
+    from .. import arc_length, bending_energy, max_curvature
+
     curves, masks, iters, routes, usable = propose(case, cfg, method)
     out = certify_candidates(curves, masks, usable, case, cfg.certify_samples)
     out["iterations"] = iters
     out["route"] = routes[out["best"]]
+    chosen = out["curves"]
+    out["segment_length"] = arc_length(chosen)
+    out["segment_energy"] = bending_energy(chosen)
+    out["segment_max_curvature"] = max_curvature(chosen)
     return out
+
+
+def pass_configs(cfg: GradientConfig, method: str) -> tuple:
+    """The passes of a replan, in order: the quick pass then the full solve
+    (gradient with ``cfg.quick``), else ``cfg`` alone. A later pass runs only
+    when the earlier one did not certify."""
+    if method == "gradient" and cfg.quick is not None:
+        return (cfg.quick, full_config(cfg))
+    return (full_config(cfg),)

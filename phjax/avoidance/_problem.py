@@ -187,6 +187,7 @@ def replan_case(
     others_radius=None,
     times=None,
     dtype=None,
+    host: bool = False,
 ) -> ReplanCase:
     """Validate the inputs and build the :class:`ReplanCase` (host side, eager).
 
@@ -203,6 +204,8 @@ def replan_case(
         others_radius: ``(N,)`` their safety radii (default ``limits``').
         times: ``(T,)`` seconds after now (with ``others``).
         dtype: float dtype (default JAX's default float).
+        host: NumPy arrays instead of device arrays (one transfer when the
+            case enters a jitted call; the fast path of the replan).
 
     Raises:
         ValueError: one line naming the argument, the expectation and the input.
@@ -280,7 +283,8 @@ def replan_case(
             if others_radius is None
             else np.asarray(others_radius, float).reshape(oth.shape[0])
         )
-    a = lambda x, dt=dtype: jnp.asarray(x, dtype=dt)  # noqa: E731
+    xp = np if host else jnp
+    a = lambda x, dt=dtype: xp.asarray(x, dtype=dt)  # noqa: E731
     return ReplanCase(
         start=a(p),
         start_direction=a(u / np.linalg.norm(u)),
@@ -294,10 +298,10 @@ def replan_case(
         speed=a(limits.speed),
         obstacle_lo=a(lo),
         obstacle_hi=a(hi),
-        obstacle_mask=jnp.asarray(mask),
-        primary=jnp.asarray(prim, jnp.int32),
+        obstacle_mask=xp.asarray(mask),
+        primary=xp.asarray(prim, np.int32),
         others=a(oth),
-        others_mask=jnp.ones(oth.shape[:1], bool),
+        others_mask=xp.ones(oth.shape[:1], bool),
         others_radius=a(orad),
         times=a(times),
     )

@@ -6,6 +6,7 @@ differentiable :func:`avoidance_cost` (thesis chapter 6, methods in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import jax
@@ -17,8 +18,8 @@ from ._kernels import (
     MARGIN_NAMES,
     ROUTE_NAMES,
     GradientConfig,
-    certify_candidates,
-    propose,
+    pass_configs,
+    replan_kernel,
 )
 from ._problem import AvoidanceLimits, FlightState, replan_case
 
@@ -53,6 +54,8 @@ class ReplanResult:
             ``"corridor"``, ``"thesis-pose"``, ...).
         certified_candidates: gradient: initialisations that certified.
         solve_time_s: wall time of the jitted replan (after compile on reuse).
+        escalated: gradient: the quick first pass did not certify and the
+            full solve ran (``GradientConfig.quick``).
     """
 
     method: str
@@ -71,6 +74,7 @@ class ReplanResult:
     route: str
     certified_candidates: int
     solve_time_s: float
+    escalated: bool = False
 
     def to_dict(self) -> dict:
         cp = np.asarray(self.curves.control_points)
@@ -92,21 +96,30 @@ class ReplanResult:
             "iterations": int(self.iterations),
             "route": self.route,
             "solve_time_s": float(self.solve_time_s),
+            "escalated": bool(self.escalated),
         }
 
 
-_propose_jit = jax.jit(propose, static_argnames=("method",))
-_certify_jit = jax.jit(certify_candidates, static_argnames=("num_samples",))
+_replan_jit = jax.jit(replan_kernel, static_argnames=("method",))
 
 
-def _replan_jit(case, cfg, method):
-    """Two compiles: the method's proposals, and the certificate shared by all."""
-    curves, masks, iters, routes, usable = _propose_jit(case, cfg, method)
-    out = _certify_jit(curves, masks, usable, case, num_samples=cfg.certify_samples)
-    out = dict(out)
-    out["iterations"] = iters
-    out["route"] = routes[out["best"]]
-    return out
+@functools.lru_cache(maxsize=64)
+def _config_arrays(cfg, dtype_name):
+    """The config's float fields as arrays of the case's dtype (cached: the
+    same config never re-traces and costs no conversion on later calls)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype_name), cfg)
+
+
+def _config_for(cfg, dtype):
+    try:
+        return _config_arrays(cfg, np.dtype(dtype).name)
+    except TypeError:  # unhashable (array-valued) fields: convert each call
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), cfg)
+
+
+def _margins_ok(m) -> bool:
+    m = np.asarray(m)
+    return bool(np.all(m >= 0) and not np.any(np.isnan(m)))
 
 
 def _goal_blocked(case_np, obstacles, limits):
@@ -198,13 +211,20 @@ def replan_avoidance(
         others_radius=others_radius,
         times=times,
         dtype=dtype,
+        host=True,
     )
-    cfg = GradientConfig() if config is None else config
-    cfg = jax.tree_util.tree_map(lambda x: jnp.asarray(x, case.start.dtype), cfg)
+    config = GradientConfig() if config is None else config
     blocked = _goal_blocked(case, obstacles, limits)
     t0 = time.perf_counter()
-    out = _replan_jit(case, cfg, method)
-    out = jax.block_until_ready(out)
+    iters = 0
+    for level, cfg in enumerate(pass_configs(config, method)):
+        # one jitted call (solve + certificate), one transfer per pass
+        out = jax.device_get(_replan_jit(case, _config_for(cfg, case.start.dtype), method))
+        iters += int(out["iterations"])
+        out["escalated"] = level > 0
+        if blocked or _margins_ok(out["margins"]):
+            break
+    out["iterations"] = iters
     elapsed = time.perf_counter() - t0
     res = _result(out, method, elapsed, blocked)
     if _through_corridor(res, obstacles):
@@ -243,16 +263,16 @@ def _through_corridor(res, obstacles) -> bool:
 
 
 def _result(out, method, elapsed, blocked="") -> ReplanResult:
-    from .. import PHQuintic, arc_length, bending_energy, max_curvature
+    """Host-side :class:`ReplanResult` from the kernel's (fetched) outputs."""
+    from .. import PHQuintic
 
-    out = jax.tree_util.tree_map(np.asarray, out)
     curves = PHQuintic(
         jnp.asarray(out["curves"].control_points), jnp.asarray(out["curves"].preimage)
     )
     segm = np.asarray(out["segment_mask"], bool)
-    seg_e = np.asarray(bending_energy(curves))[segm]
-    seg_l = np.asarray(arc_length(curves))[segm]
-    kmax = float(np.max(np.asarray(max_curvature(curves))[segm]))
+    seg_e = np.asarray(out["segment_energy"])[segm]
+    seg_l = np.asarray(out["segment_length"])[segm]
+    kmax = float(np.max(np.asarray(out["segment_max_curvature"])[segm]))
     margins = {k: float(v) for k, v in zip(MARGIN_NAMES, out["margins"], strict=False)}
     ok = all(v >= 0 for v in margins.values())
     ok_g1 = all(margins[k] >= 0 for k in MARGIN_NAMES[:5])
@@ -279,6 +299,7 @@ def _result(out, method, elapsed, blocked="") -> ReplanResult:
         route=ROUTE_NAMES[int(out["route"])],
         certified_candidates=int(out["certified_candidates"]),
         solve_time_s=float(elapsed),
+        escalated=bool(out.get("escalated", False)),
     )
 
 
@@ -389,3 +410,281 @@ def avoidance_cost(
 
 
 __all__ += ["AvoidanceLimits", "FlightState"]
+
+
+# ---------------------------------------------------------------- batches
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchReplanResult:
+    """Many simultaneous replans (leading axis ``B``; host-side arrays).
+
+    Attributes:
+        method: the method of every case.
+        curves: :class:`phjax.PHQuintic` of batch ``(B, K)``.
+        segment_mask: ``(B, K)`` bool.
+        length, energy, max_curvature: ``(B,)`` exact length, bending energy
+            (accurate graded rule), exact ``max |κ|`` of each chosen chain.
+        segment_length, segment_energy: ``(B, K)`` (0 where masked).
+        margins: ``(B, 7)`` in the order of ``MARGIN_NAMES``.
+        feasible, feasible_g1: ``(B,)`` bool (as :class:`ReplanResult`; a case
+            whose goal or start lies within the safety radius is infeasible).
+        reasons: ``B`` strings (``""`` when feasible).
+        iterations, certified_candidates: ``(B,)`` int.
+        routes: ``B`` route names.
+        solve_time_s: wall time of the batched solve (the quick pass as one
+            vmapped jitted call, then one more for the cases it did not certify).
+        escalated: ``(B,)`` bool, the cases that needed the full solve.
+    """
+
+    method: str
+    curves: object
+    segment_mask: np.ndarray
+    length: np.ndarray
+    energy: np.ndarray
+    max_curvature: np.ndarray
+    segment_length: np.ndarray
+    segment_energy: np.ndarray
+    margins: np.ndarray
+    feasible: np.ndarray
+    feasible_g1: np.ndarray
+    reasons: tuple
+    iterations: np.ndarray
+    certified_candidates: np.ndarray
+    routes: tuple
+    solve_time_s: float
+    escalated: np.ndarray = None
+
+    def __len__(self) -> int:
+        return int(self.feasible.shape[0])
+
+    def result(self, i: int) -> ReplanResult:
+        """Case ``i`` as a :class:`ReplanResult` (``solve_time_s``: the batch's
+        time divided by ``B``)."""
+        from .. import PHQuintic
+
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"`i` must index the batch of {len(self)}, got {i}")
+        segm = self.segment_mask[i]
+        cp = np.asarray(self.curves.control_points)[i]
+        pre = np.asarray(self.curves.preimage)[i]
+        curves = PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
+        return ReplanResult(
+            method=self.method,
+            curves=curves,
+            segment_mask=segm,
+            length=float(self.length[i]),
+            energy=float(self.energy[i]),
+            segment_length=self.segment_length[i][segm],
+            segment_energy=self.segment_energy[i][segm],
+            max_curvature=float(self.max_curvature[i]),
+            margins={k: float(v) for k, v in zip(MARGIN_NAMES, self.margins[i])},
+            feasible=bool(self.feasible[i]),
+            feasible_g1=bool(self.feasible_g1[i]),
+            reason=self.reasons[i],
+            iterations=int(self.iterations[i]),
+            route=self.routes[i],
+            certified_candidates=int(self.certified_candidates[i]),
+            solve_time_s=self.solve_time_s / max(1, len(self)),
+            escalated=bool(self.escalated[i]) if self.escalated is not None else False,
+        )
+
+
+def _vmapped_kernel(case, cfg, method):
+    return jax.vmap(lambda c: replan_kernel(c, cfg, method))(case)
+
+
+_replan_batch_jit = jax.jit(_vmapped_kernel, static_argnames=("method",))
+
+
+def _scatter(a, b, idx):
+    a = np.array(a)
+    a[idx] = np.asarray(b)[: idx.size]
+    return a
+
+
+def _per_case(name, value, n, single):
+    """``value`` repeated ``n`` times when it is one item (``single(value)``),
+    else a length-``n`` sequence."""
+    if single(value):
+        return [value] * n
+    value = list(value)
+    if len(value) != n:
+        raise ValueError(
+            f"`{name}` must be one item or a sequence of {n} (one per current "
+            f"pose), got {len(value)}"
+        )
+    return value
+
+
+def replan_avoidance_batch(
+    current_poses,
+    goal_poses,
+    obstacles,
+    limits,
+    *,
+    method: str = "gradient",
+    others=None,
+    others_radius=None,
+    times=None,
+    obstacle_capacity: int = 4,
+    config: GradientConfig | None = None,
+    dtype=None,
+) -> BatchReplanResult:
+    """Many pop-up replans at once: the same kernel and certificate as
+    :func:`replan_avoidance`, ``jax.vmap``-ped and jitted: the quick pass for
+    every case in one call, then the full solve in one call for the cases the
+    quick pass did not certify (the same escalation as a single replan).
+
+    Args:
+        current_poses: sequence of ``B`` :class:`FlightState` / :class:`phjax.Pose`.
+        goal_poses: one :class:`phjax.Pose` for all, or ``B`` of them.
+        obstacles: one obstacle sequence for all, or ``B`` sequences (each at
+            most ``obstacle_capacity``; the triggering obstacle last).
+        limits: one :class:`AvoidanceLimits` or ``B`` of them.
+        method: ``"gradient"`` (default), ``"thesis"`` or ``"curvature"``.
+        others, others_radius, times: optional ``(B, N, T, dim)``, ``(B, N)``,
+            ``(B, T)`` (or shared ``(N, T, dim)``, ``(N,)``, ``(T,)``): the other
+            vehicles as in :func:`replan_avoidance` (the same ``N``, ``T`` for all).
+        obstacle_capacity, config, dtype: as :func:`replan_avoidance`.
+
+    Returns:
+        :class:`BatchReplanResult` (``.result(i)`` gives case ``i``).
+
+    Raises:
+        ValueError: bad method or inputs (one line naming the argument and case).
+    """
+    from .. import PHQuintic
+
+    if method not in METHODS:
+        raise ValueError(
+            f"`method` must be 'curvature', 'thesis' or 'gradient', got {method!r}"
+        )
+    current_poses = list(current_poses)
+    n = len(current_poses)
+    if n == 0:
+        raise ValueError("`current_poses` must hold at least one pose, got 0")
+    goals = _per_case("goal_poses", goal_poses, n, lambda g: hasattr(g, "direction"))
+    obs = _per_case(
+        "obstacles",
+        obstacles,
+        n,
+        lambda o: len(o) == 0 or not isinstance(o[0], (list, tuple)),
+    )
+    lims = _per_case(
+        "limits", limits, n, lambda x: isinstance(x, AvoidanceLimits)
+    )
+    for i, lim in enumerate(lims):
+        if not isinstance(lim, AvoidanceLimits):
+            raise TypeError(
+                f"`limits[{i}]` must be an AvoidanceLimits, got {type(lim).__name__}"
+            )
+    if others is not None:
+        oth = np.asarray(others, float)
+        if oth.ndim == 3:
+            oth = np.broadcast_to(oth, (n,) + oth.shape)
+        if oth.ndim != 4 or oth.shape[0] != n:
+            raise ValueError(
+                f"`others` must have shape (N, T, dim) or ({n}, N, T, dim), got "
+                f"{np.shape(others)}"
+            )
+        tt = np.asarray(times, float)
+        tt = np.broadcast_to(tt, (n,) + tt.shape[-1:]) if tt.ndim == 1 else tt
+        orad = None
+        if others_radius is not None:
+            orad = np.asarray(others_radius, float)
+            orad = np.broadcast_to(orad, (n, oth.shape[1])) if orad.ndim == 1 else orad
+    cases, blocked = [], []
+    for i in range(n):
+        try:
+            case = replan_case(
+                current_poses[i],
+                goals[i],
+                list(obs[i]),
+                lims[i],
+                obstacle_capacity=obstacle_capacity,
+                others=None if others is None else oth[i],
+                others_radius=None if others is None or orad is None else orad[i],
+                times=None if others is None else tt[i],
+                dtype=dtype,
+                host=True,
+            )
+        except (ValueError, TypeError) as e:
+            raise type(e)(f"case {i}: {e}") from None
+        cases.append(case)
+        blocked.append(_goal_blocked(case, list(obs[i]), lims[i]))
+    stacked = jax.tree_util.tree_map(lambda *a: np.stack(a), *cases)
+    config = GradientConfig() if config is None else config
+    dt = cases[0].start.dtype
+    t0 = time.perf_counter()
+    levels = pass_configs(config, method)
+    out = jax.device_get(_replan_batch_jit(stacked, _config_for(levels[0], dt), method))
+    out["escalated"] = np.zeros(n, bool)
+    if len(levels) > 1:
+        # the quick pass for all, then the full solve for those it did not
+        # certify (gathered, padded to a power of two: few compiles)
+        m = np.asarray(out["margins"])
+        redo = np.flatnonzero(~(np.all(m >= 0, -1) & ~np.any(np.isnan(m), -1)))
+        if redo.size:
+            size = 1 << int(redo.size - 1).bit_length()
+            pick = np.concatenate([redo, np.full(size - redo.size, redo[0])])
+            sub = jax.tree_util.tree_map(lambda a: a[pick], stacked)
+            full = _config_for(levels[1], dt)
+            o2 = jax.device_get(_replan_batch_jit(sub, full, method))
+            for key, val in o2.items():
+                if key == "escalated":
+                    continue
+                if key == "iterations":
+                    val = np.asarray(val) + np.asarray(out[key])[pick]
+                out[key] = jax.tree_util.tree_map(
+                    lambda a, b: _scatter(a, b, redo), out[key], val
+                )
+            out["escalated"][redo] = True
+    elapsed = time.perf_counter() - t0
+    segm = np.asarray(out["segment_mask"], bool)
+    margins = np.asarray(out["margins"])
+    nan_ok = ~np.any(np.isnan(margins), -1)
+    ok = np.all(margins >= 0, -1) & nan_ok
+    ok_g1 = np.all(margins[:, :5] >= 0, -1) & ~np.any(np.isnan(margins[:, :5]), -1)
+    reasons = []
+    for i in range(n):
+        if blocked[i]:
+            ok[i] = ok_g1[i] = False
+            reasons.append(blocked[i])
+        elif not ok[i]:
+            bad = [
+                f"{k} margin {v:.3g}"
+                for k, v in zip(MARGIN_NAMES, margins[i])
+                if not v >= 0
+            ]
+            reasons.append("violated: " + ", ".join(bad))
+        else:
+            reasons.append("")
+    seg_e = np.where(segm, out["segment_energy"], 0.0)
+    seg_l = np.where(segm, out["segment_length"], 0.0)
+    kmax = np.max(np.where(segm, out["segment_max_curvature"], -np.inf), -1)
+    curves = PHQuintic(
+        jnp.asarray(out["curves"].control_points), jnp.asarray(out["curves"].preimage)
+    )
+    return BatchReplanResult(
+        method=method,
+        curves=curves,
+        segment_mask=segm,
+        length=np.sum(seg_l, -1),
+        energy=np.sum(seg_e, -1),
+        max_curvature=kmax,
+        segment_length=seg_l,
+        segment_energy=seg_e,
+        margins=margins,
+        feasible=ok,
+        feasible_g1=ok_g1,
+        reasons=tuple(reasons),
+        iterations=np.asarray(out["iterations"]),
+        certified_candidates=np.asarray(out["certified_candidates"]),
+        routes=tuple(ROUTE_NAMES[int(r)] for r in out["route"]),
+        solve_time_s=float(elapsed),
+        escalated=np.asarray(out["escalated"]),
+    )
+
+
+__all__ += ["BatchReplanResult", "replan_avoidance_batch"]

@@ -14,8 +14,14 @@ covariance). Later views grow the description (union of boxes). Whenever the
 description (new or grown) is closer to a vehicle's remaining path than its
 safety radius, that vehicle replans from its current state (position, tangent,
 curvature: G²) with :func:`replan_avoidance`, keeping the separation from the
-others' remaining paths. With ``equal_length`` the arrival-time spread is
-reported (the others are not re-timed).
+others' remaining paths. With ``equal_length`` (the scenario option), after a
+detour every vehicle still flying is re-timed so that all arrive together: a
+common arrival time within each vehicle's speed range (``speed_range``, factors
+of its airspeed) is chosen, the detoured vehicle keeping its speed where it can,
+and the others change speed on their unchanged remaining paths; the new timing
+is accepted only when the separation of every pair still certifies (dense time
+samples with the Lipschitz gap). Otherwise the arrival-time spread is reported
+with the reason.
 
 2D scenarios fly at altitude 0; pop-ups are vertical prisms and the camera is
 level (tilt 0). The time loop runs over events (detections and replans) on the
@@ -257,6 +263,13 @@ class FlightResult:
         min_clearance: ``(n,)`` true clearance of the flown paths from every
             obstacle (known and pop-up) minus nothing (distance [m]).
         feasible: every replan certified and every flown path clear by Rs.
+        speeds: ``(n,)`` airspeed of each vehicle on its last piece [m/s].
+        retimings: dicts ``{time_s, vehicle, speed_from, speed_to, arrival_s}``,
+            one per vehicle re-timed for simultaneous arrival.
+        equal_length: the scenario asked for simultaneous arrival.
+        simultaneous: ``arrival_spread <= arrival_tolerance_s``.
+        arrival_tolerance_s: the tolerance of ``simultaneous`` [s].
+        timing_note: why arrival is not simultaneous (``""`` otherwise).
     """
 
     names: tuple
@@ -268,6 +281,12 @@ class FlightResult:
     arrival_spread: float
     min_clearance: np.ndarray
     feasible: bool
+    speeds: np.ndarray = None
+    retimings: tuple = ()
+    equal_length: bool = False
+    simultaneous: bool = True
+    arrival_tolerance_s: float = 1e-3
+    timing_note: str = ""
 
 
 def simulate_flight(
@@ -281,6 +300,8 @@ def simulate_flight(
     max_events: int = 12,
     obstacle_capacity: int = 4,
     others_samples: int = 32,
+    speed_range=(0.8, 1.25),
+    arrival_tolerance_s: float = 1e-3,
 ) -> FlightResult:
     """Fly a scenario with pop-up obstacles, detecting and replanning (module doc).
 
@@ -296,6 +317,11 @@ def simulate_flight(
         max_events: most detection instants handled (a guard).
         obstacle_capacity: static obstacle capacity of the replans.
         others_samples: time samples of the other vehicles' paths (separation).
+        speed_range: ``(lo, hi)`` factors of each vehicle's airspeed allowed
+            when re-timing for simultaneous arrival (``equal_length``); None
+            never re-times (the spread is reported).
+        arrival_tolerance_s: arrival times agreeing within this count as
+            simultaneous [s].
 
     Returns:
         :class:`FlightResult`.
@@ -310,6 +336,18 @@ def simulate_flight(
     popups = parse_popups(scenario.sections.get("popups"), dim, source=scenario.name)
     cams = parse_cameras(scenario.sections.get("cameras"), source=scenario.name)
     rng = np.random.default_rng(seed)
+    if speed_range is not None:
+        lo_f, hi_f = (float(x) for x in speed_range)
+        if not (0.0 < lo_f <= 1.0 <= hi_f and math.isfinite(hi_f)):
+            raise ValueError(
+                "`speed_range` must be (lo, hi) factors with 0 < lo <= 1 <= hi, "
+                f"got {speed_range!r}"
+            )
+    if not arrival_tolerance_s > 0:
+        raise ValueError(
+            f"`arrival_tolerance_s` must be > 0, got {arrival_tolerance_s!r}"
+        )
+    equal = bool(scenario.options.equal_length)
     if initial is None:
         from .. import plan_swarm
 
@@ -346,6 +384,8 @@ def simulate_flight(
     now = 0.0
     dt = cams.interval_s
     bucket = 0
+    retimings: list = []
+    timing_note = ""
 
     def arrival(i):
         return chains[i].t0 + chains[i].length / chains[i].speed
@@ -460,6 +500,7 @@ def simulate_flight(
             for lo, hi in described.values()
         ]
         order = list(described.keys())
+        replanned_now = []
         for i in range(n):
             if now >= arrival(i):
                 continue
@@ -512,6 +553,13 @@ def simulate_flight(
                     "solve_time_s": res.solve_time_s,
                 }
             )
+            replanned_now.append(i)
+        if equal and speed_range is not None and replanned_now:
+            note = _retime(
+                chains, flown, limits, veh, now, replanned_now, (lo_f, hi_f),
+                arrival_tolerance_s, retimings,
+            )
+            timing_note = note or timing_note
     # finish: the rest of every chain is flown
     out, mins = [], []
     truths = list(scenario.obstacles) + [p.obstacle for p in popups]
@@ -538,6 +586,18 @@ def simulate_flight(
     ok = all(r.feasible for r in replans) and all(
         m >= lim.safety_radius for m, lim in zip(mins, limits, strict=False)
     )
+    spread = float(arr.max() - arr.min())
+    simultaneous = spread <= arrival_tolerance_s
+    if simultaneous:
+        timing_note = ""
+    elif not timing_note:
+        timing_note = (
+            "equal_length is false: arrival times are reported only"
+            if not equal
+            else "speed_range is None: no re-timing"
+            if speed_range is None
+            else "no replan changed the arrival times (the initial plan's spread)"
+        )
     return FlightResult(
         names=tuple(v.name for v in veh),
         flown=tuple(out),
@@ -545,10 +605,98 @@ def simulate_flight(
         replans=tuple(replans),
         joins=tuple(joins),
         arrival_times=arr,
-        arrival_spread=float(arr.max() - arr.min()),
+        arrival_spread=spread,
         min_clearance=np.asarray(mins),
         feasible=bool(ok),
+        speeds=np.array([c.speed for c in chains]),
+        retimings=tuple(retimings),
+        equal_length=equal,
+        simultaneous=bool(simultaneous),
+        arrival_tolerance_s=float(arrival_tolerance_s),
+        timing_note=timing_note,
     )
+
+
+def _retime(chains, flown, limits, veh, now, replanned, factors, tol, log):
+    """Re-time every vehicle still flying so that all arrive together (module
+    doc); returns ``""`` on success or when nothing needed changing, else why
+    the arrival stays spread. Mutates ``chains``, ``flown``, ``limits``, ``log``."""
+    n = len(chains)
+    arrive = np.array([c.t0 + c.length / c.speed for c in chains])
+    if float(arrive.max() - arrive.min()) <= tol:
+        return ""
+    flying = [i for i in range(n) if arrive[i] > now + 1e-9]
+    if len(flying) < n:
+        return (
+            f"vehicle {veh[[i for i in range(n) if i not in flying][0]].name} has "
+            "already arrived: simultaneous arrival cannot be restored"
+        )
+    lo_f, hi_f = factors
+    rem = np.array([max(c.length - c.speed * (now - c.t0), 0.0) for c in chains])
+    base = np.array([v.speed for v in veh])
+    early = now + rem / (hi_f * base)  # fastest arrival of each vehicle
+    late = now + rem / (lo_f * base)  # slowest
+    a, b = float(early.max()), float(late.min())
+    if a > b + 1e-12:
+        worst = int(np.argmax(early))
+        return (
+            f"no common arrival time within the speed range {lo_f:g}..{hi_f:g} x "
+            f"airspeed: {veh[worst].name} needs {a - now:.4g} s at its fastest, "
+            f"{veh[int(np.argmin(late))].name} at most {b - now:.4g} s at its slowest"
+        )
+    # the detoured vehicles keep their speed where they can
+    target = float(np.clip(np.max(arrive[replanned]), a, b))
+    speeds = rem / (target - now)
+    trial = [None] * n
+    pieces = []
+    for i in range(n):
+        f, rest = chains[i].cut(now)
+        if not rest:
+            return f"vehicle {veh[i].name} is arriving: no re-timing"
+        pieces.append((f, rest))
+        trial[i] = _Chain(_stack_segments(rest), np.ones(len(rest), bool), now, speeds[i])
+    sep = _separation_margin(trial, limits, now, target)
+    if sep < 0:
+        return (
+            f"re-timing to arrive at {target:.4g} s would break separation "
+            f"(margin {sep:.3g} m): arrival times stay spread"
+        )
+    for i in range(n):
+        if abs(speeds[i] - chains[i].speed) <= 1e-12 * chains[i].speed:
+            continue
+        log.append(
+            {
+                "time_s": float(now),
+                "vehicle": veh[i].name,
+                "speed_from": float(chains[i].speed),
+                "speed_to": float(speeds[i]),
+                "arrival_s": target,
+            }
+        )
+        flown[i].extend(pieces[i][0])
+        chains[i] = trial[i]
+        limits[i] = dataclasses.replace(limits[i], speed=float(speeds[i]))
+    return ""
+
+
+def _separation_margin(chains, limits, t0, t1, num=4000):
+    """Certified lower bound of ``min_t |p_i - p_j| - (Rs_i + Rs_j)`` over
+    ``[t0, t1]`` for every pair (dense times, ``(V_i + V_j) h / 2`` gap)."""
+    n = len(chains)
+    if n < 2:
+        return math.inf
+    t = np.linspace(t0, t1, num)
+    h = (t1 - t0) / (num - 1)
+    pos = [c.positions(t) for c in chains]
+    best = math.inf
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = np.linalg.norm(pos[i] - pos[j], axis=-1)
+            lip = chains[i].speed + chains[j].speed
+            bound = float(np.min(0.5 * (d[1:] + d[:-1]))) - 0.5 * lip * h
+            need = limits[i].safety_radius + limits[j].safety_radius
+            best = min(best, bound - need)
+    return best
 
 
 def hermite_plan(scenario):
