@@ -1,7 +1,11 @@
-"""Benchmark: replanning latency after compile (p50, p99 per method, default
-configuration, the Table 6.1 case with random perturbations of the current
-pose) and the throughput of many simultaneous pop-ups in one batch
-(``jax.vmap`` of the gradient kernel). Prints one JSON line.
+"""Benchmark: replanning latency after compile (p50, p99 per method) of the
+public :func:`phjax.avoidance.replan_avoidance` at its defaults, timed around
+the call as a user makes it (host validation, the jitted solve + certificate,
+escalation to the full solve when the quick pass does not certify, result
+building), on the Table 6.1 case with random perturbations of the current pose;
+and the throughput of many simultaneous pop-ups through
+:func:`phjax.avoidance.replan_avoidance_batch` (one vmapped jitted call for the
+quick pass, one more for the cases it did not certify). Prints one JSON line.
 
     python experiments/bench_avoidance.py [--quick] [--reps N] [--batch N]
 """
@@ -10,21 +14,33 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import numpy as np
 
 
-def run(quick: bool = False, reps: int = 40, batch: int = 1000) -> dict:
+def _stats(ts):
+    return {
+        "p50_ms": 1e3 * float(np.percentile(ts, 50)),
+        "p99_ms": 1e3 * float(np.percentile(ts, 99)),
+        "min_ms": 1e3 * float(np.min(ts)),
+    }
+
+
+def run(quick: bool = False, reps: int = 100, batch: int = 1000) -> dict:
     import jax
-    import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
     from phjax import Obstacle, Pose
-    from phjax.avoidance import AvoidanceLimits, FlightState, GradientConfig
-    from phjax.avoidance._kernels import replan_kernel
-    from phjax.avoidance._problem import replan_case
-    from phjax.avoidance._replan import replan_avoidance
+    from phjax.avoidance import (
+        AvoidanceLimits,
+        FlightState,
+        GradientConfig,
+        replan_avoidance,
+        replan_avoidance_batch,
+    )
+    from phjax.avoidance._kernels import full_config
 
     if quick:
         reps, batch = 3, 4
@@ -38,49 +54,53 @@ def run(quick: bool = False, reps: int = 40, batch: int = 1000) -> dict:
         h = np.radians(60.0 + rng.uniform(-5, 5))
         return FlightState(p, np.array([np.cos(h), np.sin(h)]), np.zeros(1))
 
-    out = {"device": jax.devices()[0].platform, "dtype": "float64"}
-    fast = dict(
-        obstacle_capacity=2,
-        config=GradientConfig(num_samples=12, num_steps=25, top=2),
-    )
-    runs = {"curvature": {}, "thesis": {}, "gradient": {}, "gradient-fast": fast}
-    if quick:  # smoke run: no extra compile
-        del runs["gradient-fast"]
-    for name, kw in runs.items():
-        m = name.split("-")[0]
-        replan_avoidance(state(), goal, [box], lim, method=m, **kw)  # compile
-        ts, ok = [], 0
+    out = {
+        "device": jax.devices()[0].platform,
+        "dtype": "float64",
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
+    }
+    for m in ("curvature", "thesis", "gradient"):
+        t0 = time.perf_counter()
+        replan_avoidance(state(), goal, [box], lim, method=m)  # compile
+        first = time.perf_counter() - t0
+        if m == "gradient" and not quick:  # compile the escalation too
+            replan_avoidance(
+                state(), goal, [box], lim, config=full_config(GradientConfig())
+            )
+        wall, solve, ok, esc = [], [], 0, 0
         for _ in range(reps):
-            r = replan_avoidance(state(), goal, [box], lim, method=m, **kw)
-            ts.append(r.solve_time_s)
+            s = state()
+            t0 = time.perf_counter()
+            r = replan_avoidance(s, goal, [box], lim, method=m)
+            wall.append(time.perf_counter() - t0)
+            solve.append(r.solve_time_s)
             ok += r.feasible
-        out[name] = {
-            "p50_ms": 1e3 * float(np.percentile(ts, 50)),
-            "p99_ms": 1e3 * float(np.percentile(ts, 99)),
-            "min_ms": 1e3 * float(np.min(ts)),
+            esc += r.escalated
+        out[m] = {
+            **_stats(wall),
+            "solve_p50_ms": 1e3 * float(np.percentile(solve, 50)),
+            "first_call_s": first,
             "certified": ok / reps,
+            "escalated": esc / reps,
         }
     if quick:  # smoke run: the batched compile is skipped
         out["batch"] = None
         return out
-    cases = [replan_case(state(), goal, [box], lim) for _ in range(batch)]
-    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *cases)
-    cfg = jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x, jnp.float64), GradientConfig()
-    )
-    f = jax.jit(jax.vmap(lambda c: replan_kernel(c, cfg, "gradient")))
+    states = [state() for _ in range(batch)]
     t0 = time.perf_counter()
-    jax.block_until_ready(f(stacked))
+    replan_avoidance_batch(states, goal, [box], lim)  # compile
     t1 = time.perf_counter()
-    res = jax.block_until_ready(f(stacked))
+    res = replan_avoidance_batch(states, goal, [box], lim)
     t2 = time.perf_counter()
-    margins = np.asarray(res["margins"])
     out["batch"] = {
         "size": batch,
         "first_call_s": t1 - t0,  # compile + run
-        "run_s": t2 - t1,
+        "run_s": t2 - t1,  # public call: host validation + the jitted solves
+        "solve_s": res.solve_time_s,
         "per_popup_ms": 1e3 * (t2 - t1) / batch,
-        "certified": float(np.mean(np.all(margins >= 0, -1))),
+        "certified": float(np.mean(res.feasible)),
+        "escalated": float(np.mean(res.escalated)),
     }
     return out
 
@@ -88,7 +108,7 @@ def run(quick: bool = False, reps: int = 40, batch: int = 1000) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--reps", type=int, default=40)
+    ap.add_argument("--reps", type=int, default=100)
     ap.add_argument("--batch", type=int, default=1000)
     a = ap.parse_args(argv)
     print(json.dumps(run(quick=a.quick, reps=a.reps, batch=a.batch)))

@@ -141,7 +141,9 @@ def run(quick: bool = False) -> dict:
         for s, g, b, lm in cases:
             for m in METHODS:
                 r = replan_avoidance(s, g, [b], lm, method=m)
-                rows[m].append((r.feasible, r.feasible_g1, r.length, r.energy))
+                rows[m].append(
+                    (r.feasible, r.feasible_g1, r.length, r.energy, r.escalated)
+                )
         summ = {}
         for m in METHODS:
             a = np.array(rows[m], dtype=float)
@@ -151,6 +153,8 @@ def run(quick: bool = False) -> dict:
                 "success_rate_g1": float((a[:, 1] > 0).mean()),
                 "median_length": float(np.median(a[ok, 2])) if ok.any() else None,
                 "median_energy": float(np.median(a[ok, 3])) if ok.any() else None,
+                # gradient: share of cases whose quick pass did not certify
+                "escalated_rate": float(a[:, 4].mean()),
             }
         g_ok = np.array([r[0] for r in rows["gradient"]])
         t_ok = np.array([r[1] for r in rows["thesis"]])

@@ -264,6 +264,9 @@ def test_cli_writes_result_and_exit_codes(tmp_path, flight, capsys):
     v = d["vehicles"][0]
     assert v["length"] < 39.27 and v["bending_energy"] < 0.522
     assert {e["kind"] for e in d["events"]} >= {"detected", "replanned", "cleared"}
+    # one vehicle, equal_length false: nothing re-timed, the timing still reported
+    assert d["retimings"] == [] and d["simultaneous_arrival"] is True
+    assert d["equal_length"] is False and d["speeds_mps"] == [2.0]
     again = ["avoid", "avoid-table-6-1", "--out", str(tmp_path), "--no-figures"]
     capsys.readouterr()
     assert main(again) == 2  # an earlier run's result.json is kept
@@ -306,3 +309,81 @@ def test_cluster_corridor_or_around_is_reported(gradient_result):
     assert r.feasible, r.reason
     assert r.route == "corridor"  # it flies between the two boxes
     dense_check(r, [a, b], LIMITS)
+
+
+def _polyline_length(path, n=4000):
+    t = np.linspace(0.0, 1.0, n)
+    cp = np.asarray(path.control_points)
+    return sum(
+        float(np.sum(np.linalg.norm(np.diff(bezier_derivs(c, t, 0), axis=0), axis=1)))
+        for c in cp
+    )
+
+
+@pytest.fixture(scope="module")
+def equal_length_flights():
+    # thesis method: its small compile; the re-timing does not depend on it
+    sc = builtin_scenario("avoid-equal-length")
+    kw = dict(initial="hermite", method="thesis")
+    return sc, simulate_flight(sc, **kw), simulate_flight(sc, speed_range=None, **kw)
+
+
+def test_equal_length_detour_retimes_the_others(equal_length_flights):
+    sc, r, plain = equal_length_flights
+    # without re-timing the detour spreads the arrival, and the result says why
+    assert plain.equal_length and not plain.simultaneous
+    assert plain.arrival_spread > 0.5 and "no re-timing" in plain.timing_note
+    # re-timed: UAV2 slows down within the range; arrival times agree
+    assert r.simultaneous and r.arrival_spread <= r.arrival_tolerance_s
+    assert [x["vehicle"] for x in r.retimings] == ["UAV2"]
+    v = r.retimings[0]["speed_to"]
+    assert 0.8 * 2.0 <= v < 2.0
+    # independent oracle: flown lengths (dense polylines) over the speeds
+    l1, l2 = (_polyline_length(p) for p in r.flown)
+    assert l1 > l2 + 1.0  # UAV1 detoured
+    t_arr = r.retimings[0]["time_s"] + l2 / v  # UAV2 re-timed at that instant
+    assert abs(l1 / 2.0 - t_arr) <= 1e-3
+    np.testing.assert_allclose(r.arrival_times, [l1 / 2.0, t_arr], atol=1e-3)
+    np.testing.assert_allclose(r.speeds, [2.0, v])
+
+
+def test_equal_length_outside_speed_range_reports_spread(equal_length_flights):
+    sc, _, plain = equal_length_flights
+    r = simulate_flight(sc, initial="hermite", method="thesis", speed_range=(0.99, 1.0))
+    assert not r.simultaneous and not r.retimings
+    assert "no common arrival time" in r.timing_note
+    assert r.arrival_spread == pytest.approx(plain.arrival_spread)
+    with pytest.raises(ValueError, match="speed_range"):
+        simulate_flight(sc, initial="hermite", speed_range=(1.2, 1.5))
+
+
+def test_batch_matches_single_replans():
+    from phjax.avoidance import replan_avoidance_batch
+
+    rng = np.random.default_rng(3)
+    states = [
+        FlightState(
+            np.array([14.0, 6.0]) + rng.uniform(-1, 1, 2),
+            np.array([np.cos(1.0), np.sin(1.0)]),
+            np.zeros(1),
+        )
+        for _ in range(3)
+    ]
+    b = replan_avoidance_batch(states, GOAL, [BOX], LIMITS, method="curvature")
+    assert len(b) == 3 and b.margins.shape == (3, 7)
+    for i, s in enumerate(states):
+        one = replan_avoidance(s, GOAL, [BOX], LIMITS, method="curvature")
+        r = b.result(i)
+        assert r.feasible == one.feasible and r.reason == one.reason
+        np.testing.assert_allclose(r.length, one.length, rtol=1e-10)
+        np.testing.assert_allclose(
+            np.asarray(r.curves.control_points),
+            np.asarray(one.curves.control_points),
+            atol=1e-9,
+        )
+    with pytest.raises(ValueError, match="`goal_poses` must be one item or a sequence of 3"):
+        replan_avoidance_batch(states, [GOAL, GOAL], [BOX], LIMITS)
+    with pytest.raises(ValueError, match="case 1: `obstacles`"):
+        replan_avoidance_batch(
+            states, GOAL, [[BOX], [BOX] * 5, [BOX]], LIMITS, obstacle_capacity=4
+        )

@@ -1,11 +1,13 @@
 """The ``phjax avoid`` verb: fly a scenario with pop-up obstacles, replan, report.
 
 ``phjax avoid SCENARIO --out DIR [--method curvature|thesis|gradient]
-[--initial plan|hermite] [--seed N] [--precision 32|64] [--no-figures] [--gif]
-[--force]``
+[--initial plan|hermite] [--seed N] [--precision 32|64] [--speed-range LO HI]
+[--no-retime] [--no-figures] [--gif] [--force]``
 
 Writes ``DIR/result.json`` (the planner's vehicle schema for the whole flown path
-of each vehicle, plus ``events``), ``DIR/paths.png`` (paths, obstacles, detection
+of each vehicle, plus ``events`` and, with the scenario's ``equal_length``, the
+re-timing that restores simultaneous arrival after a detour: ``retimings``,
+``speeds_mps``, ``simultaneous_arrival``, ``timing_note``), ``DIR/paths.png`` (paths, obstacles, detection
 points) and ``DIR/curvature.png`` (curvature profiles with the bound).
 
 Exit status: 0 when every replan is certified and every flown path clears the
@@ -45,6 +47,20 @@ def _configure(parser):
     )
     parser.add_argument("--seed", type=int, default=0, help="measurement-noise seed")
     parser.add_argument("--precision", choices=("32", "64"), default="64")
+    parser.add_argument(
+        "--speed-range",
+        nargs=2,
+        type=float,
+        default=(0.8, 1.25),
+        metavar=("LO", "HI"),
+        help="airspeed factors allowed when re-timing for simultaneous arrival "
+        "(equal_length; default 0.8 1.25)",
+    )
+    parser.add_argument(
+        "--no-retime",
+        action="store_true",
+        help="never re-time: report the arrival-time spread only",
+    )
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--gif", action="store_true", help="also write flight.gif")
     parser.add_argument(
@@ -122,6 +138,14 @@ def result_dict(scenario, res, method) -> dict:
         "events": events,
         "arrival_times_s": [float(x) for x in res.arrival_times],
         "arrival_spread_s": float(res.arrival_spread),
+        "equal_length": bool(getattr(res, "equal_length", False)),
+        "simultaneous_arrival": bool(getattr(res, "simultaneous", True)),
+        "arrival_tolerance_s": float(getattr(res, "arrival_tolerance_s", 1e-3)),
+        "timing_note": getattr(res, "timing_note", ""),
+        "speeds_mps": (
+            [float(v) for v in res.speeds] if res.speeds is not None else None
+        ),
+        "retimings": [dict(r) for r in getattr(res, "retimings", ())],
         "joins": [
             {
                 "vehicle": j[0],
@@ -157,7 +181,14 @@ def run_avoid(args) -> int:
     from ._simulate import simulate_flight
 
     initial = "hermite" if args.initial == "hermite" else None
-    res = simulate_flight(scenario, method=args.method, initial=initial, seed=args.seed)
+    speed_range = None if getattr(args, "no_retime", False) else args.speed_range
+    res = simulate_flight(
+        scenario,
+        method=args.method,
+        initial=initial,
+        seed=args.seed,
+        speed_range=speed_range,
+    )
     d = result_dict(scenario, res, args.method)
     from .._io import atomic_write_text, print_error
 
@@ -188,6 +219,13 @@ def run_avoid(args) -> int:
         print(
             f"  t={e['time_s']:.2f} s {e['vehicle']} {e['kind']} "
             f"obstacle {e['obstacle']}{extra}"
+        )
+    if res.equal_length or res.retimings:
+        when = "simultaneous" if res.simultaneous else "spread"
+        print(
+            f"  arrival {when}: spread {res.arrival_spread:.4g} s, "
+            f"{len(res.retimings)} re-timings"
+            + (f" ({res.timing_note})" if res.timing_note else "")
         )
     print(f"  wrote {path}")
     return EXIT_FEASIBLE if res.feasible else EXIT_INFEASIBLE

@@ -117,6 +117,62 @@ def _config_for(cfg, dtype):
         return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), cfg)
 
 
+def _bernstein(n_samples, degree):
+    from math import comb
+
+    t = np.linspace(0.0, 1.0, n_samples)[:, None]
+    k = np.arange(degree + 1)[None]
+    c = np.array([comb(degree, j) for j in range(degree + 1)], float)[None]
+    return c * t**k * (1 - t) ** (degree - k)
+
+
+def _float64_recheck(res, case, obstacles, limits, n=4001) -> str:
+    """Independent float64 NumPy re-check of a float32 'feasible' result (dense
+    samples: clearance with the Lipschitz gap, ``|κ|``, G² at the start and the
+    joins within ``1e-3 κmax``, the float32 rounding of the control points);
+    returns why it fails (``""`` when it holds)."""
+    cp = np.asarray(res.curves.control_points, np.float64)[res.segment_mask]
+    dim = cp.shape[-1]
+    b0, b1, b2 = _bernstein(n, 5), _bernstein(n, 4), _bernstein(n, 3)
+    h = 1.0 / (n - 1)
+    kmax = limits.max_curvature
+    rs = limits.safety_radius
+    ends = []
+    for c in cp:
+        pts = b0 @ c
+        d1 = b1 @ (5.0 * np.diff(c, axis=0))
+        d2 = b2 @ (20.0 * np.diff(c, 2, axis=0))
+        sp = np.linalg.norm(d1, axis=-1)
+        if dim == 2:
+            cr = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+            kv = (cr / sp**3)[:, None]
+        else:
+            kv = np.cross(np.cross(d1, d2), d1) / sp[:, None] ** 4
+        kap = np.linalg.norm(kv, axis=-1)
+        if not np.all(np.isfinite(kap)) or kap.max() > kmax * (1 + 1e-9):
+            return f"max |kappa| {kap.max():.6g} above {kmax:.6g}"
+        ends.append((kv[0], kv[-1]))
+        lip = np.max(np.linalg.norm(5.0 * np.diff(c, axis=0), axis=-1))
+        for j, ob in enumerate(obstacles):
+            ob = ob.as_obstacle() if hasattr(ob, "as_obstacle") else ob
+            if ob.is_ball:
+                d = np.linalg.norm(pts - np.asarray(ob.center), axis=-1) - ob.radius
+            else:
+                lo, hi = np.asarray(ob.min), np.asarray(ob.max)
+                d = np.linalg.norm(np.maximum(np.maximum(lo - pts, pts - hi), 0), -1)
+            bound = np.min(0.5 * (d[1:] + d[:-1])) - 0.5 * lip * h
+            if not bound >= rs:
+                return f"clearance {bound:.6g} m from obstacles[{j}] below {rs:.6g} m"
+    tol = 1e-3 * kmax
+    k_start = np.asarray(case.start_curvature, np.float64).reshape(-1)
+    if np.linalg.norm(ends[0][0] - k_start) > tol:
+        return "start curvature not matched (G2)"
+    for a, b in zip(ends[:-1], ends[1:]):
+        if np.linalg.norm(a[1] - b[0]) > tol:
+            return "curvature jump at a join (G2)"
+    return ""
+
+
 def _margins_ok(m) -> bool:
     m = np.asarray(m)
     return bool(np.all(m >= 0) and not np.any(np.isnan(m)))
@@ -227,6 +283,12 @@ def replan_avoidance(
     out["iterations"] = iters
     elapsed = time.perf_counter() - t0
     res = _result(out, method, elapsed, blocked)
+    if res.feasible and np.finfo(case.start.dtype).eps > 1e-10:
+        why = _float64_recheck(res, case, obstacles, limits)
+        if why:
+            res = dataclasses.replace(
+                res, feasible=False, reason=f"float32 result not confirmed: {why}"
+            )
     if _through_corridor(res, obstacles):
         res = dataclasses.replace(res, route="corridor")
     return res
