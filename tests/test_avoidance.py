@@ -381,9 +381,31 @@ def test_batch_matches_single_replans():
             np.asarray(one.curves.control_points),
             atol=1e-9,
         )
-    with pytest.raises(ValueError, match="`goal_poses` must be one item or a sequence of 3"):
+    with pytest.raises(ValueError, match="`goal_poses` must be one item or a seq"):
         replan_avoidance_batch(states, [GOAL, GOAL], [BOX], LIMITS)
     with pytest.raises(ValueError, match="case 1: `obstacles`"):
         replan_avoidance_batch(
             states, GOAL, [[BOX], [BOX] * 5, [BOX]], LIMITS, obstacle_capacity=4
         )
+
+
+def test_float64_recheck_of_single_precision_results(gradient_result):
+    # the host re-check that guards float32 'feasible' results: the certified
+    # float64 path passes it; a larger obstacle or a kinked start fails it
+    from phjax.avoidance._problem import replan_case
+    from phjax.avoidance._replan import _float64_recheck
+
+    case = replan_case(START, GOAL, [BOX], LIMITS, host=True)
+    assert _float64_recheck(gradient_result, case, [BOX], LIMITS) == ""
+    big = Obstacle("box", min=(9.0, 16.0), max=(21.0, 28.0))
+    assert "clearance" in _float64_recheck(gradient_result, case, [big], LIMITS)
+    tight = AvoidanceLimits(max_curvature=0.5 * gradient_result.max_curvature)
+    assert "kappa" in _float64_recheck(gradient_result, case, [BOX], tight)
+    bent = replan_case(
+        FlightState(np.asarray(START.position), np.asarray(START.direction), [0.1]),
+        GOAL,
+        [BOX],
+        LIMITS,
+        host=True,
+    )
+    assert "G2" in _float64_recheck(gradient_result, bent, [BOX], LIMITS)

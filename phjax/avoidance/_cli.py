@@ -7,8 +7,9 @@
 Writes ``DIR/result.json`` (the planner's vehicle schema for the whole flown path
 of each vehicle, plus ``events`` and, with the scenario's ``equal_length``, the
 re-timing that restores simultaneous arrival after a detour: ``retimings``,
-``speeds_mps``, ``simultaneous_arrival``, ``timing_note``), ``DIR/paths.png`` (paths, obstacles, detection
-points) and ``DIR/curvature.png`` (curvature profiles with the bound).
+``speeds_mps``, ``simultaneous_arrival``, ``timing_note``), ``DIR/paths.png``
+(paths, obstacles, detection points) and ``DIR/curvature.png`` (curvature
+profiles with the bound).
 
 Exit status: 0 when every replan is certified and every flown path clears the
 obstacles, 1 otherwise (the result is still written), 2 on bad input (one line

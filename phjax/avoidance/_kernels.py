@@ -19,6 +19,10 @@ benchmark) and ``jax.jit`` compiles each once per capacity and dtype.
   length subject to sampled clearance, curvature, torsion, climb, separation,
   G² at the start and at the join), a Gauss–Newton projection of the G²
   equalities, then the exact certificate; the best certified candidate wins.
+  The default runs a quick pass first (every initialisation takes 3
+  Levenberg–Marquardt steps, the 2 of least penalised cost finish) and the
+  full solve of every initialisation only when the quick pass does not certify
+  (:func:`pass_configs`).
 
 Nearby obstacles (box gap below ``4 Rs``) form a cluster: the baselines treat
 a cluster as one box; the gradient method also tries the corridors between
@@ -813,13 +817,13 @@ def _gradient_kernel(case, cfg: GradientConfig):
             return _lm_steps(fns(branch)[3], unravel, z, lam, rr, lam_min)
 
         if n_keep < n_init:
-            z1, lam1 = jax.vmap(lambda z, l, b: run(z, l, b, rhos[:n_screen]))(
+            z1, lam1 = jax.vmap(lambda z, lm, b: run(z, lm, b, rhos[:n_screen]))(
                 z0, lam0, branches
             )
             rho_s = rhos[n_screen - 1]
-            c1 = jax.vmap(
-                lambda z, b: _lm_residual(fns(b)[3], unravel)[1](z, rho_s)
-            )(z1, branches)
+            c1 = jax.vmap(lambda z, b: _lm_residual(fns(b)[3], unravel)[1](z, rho_s))(
+                z1, branches
+            )
             c1 = jnp.where(valid & jnp.isfinite(c1), c1, jnp.inf)
             keep = jnp.argsort(c1)[:n_keep]
             rest = rhos[n_screen:]
@@ -828,7 +832,7 @@ def _gradient_kernel(case, cfg: GradientConfig):
             z1, lam1, keep, rest = z0, lam0, jnp.arange(n_init), rhos
             total_iters = n_init * cfg.num_steps
         take = lambda a: a[keep]  # noqa: E731
-        z2, _ = jax.vmap(lambda z, l, b: run(z, l, b, rest))(
+        z2, _ = jax.vmap(lambda z, lm, b: run(z, lm, b, rest))(
             take(z1), take(lam1), take(branches)
         )
         xs = jax.vmap(unravel)(z2)

@@ -159,7 +159,9 @@ def _float64_recheck(res, case, obstacles, limits, n=4001) -> str:
                 d = np.linalg.norm(pts - np.asarray(ob.center), axis=-1) - ob.radius
             else:
                 lo, hi = np.asarray(ob.min), np.asarray(ob.max)
-                d = np.linalg.norm(np.maximum(np.maximum(lo - pts, pts - hi), 0), -1)
+                d = np.linalg.norm(
+                    np.maximum(np.maximum(lo - pts, pts - hi), 0.0), axis=-1
+                )
             bound = np.min(0.5 * (d[1:] + d[:-1])) - 0.5 * lip * h
             if not bound >= rs:
                 return f"clearance {bound:.6g} m from obstacles[{j}] below {rs:.6g} m"
@@ -167,7 +169,7 @@ def _float64_recheck(res, case, obstacles, limits, n=4001) -> str:
     k_start = np.asarray(case.start_curvature, np.float64).reshape(-1)
     if np.linalg.norm(ends[0][0] - k_start) > tol:
         return "start curvature not matched (G2)"
-    for a, b in zip(ends[:-1], ends[1:]):
+    for a, b in zip(ends[:-1], ends[1:], strict=False):
         if np.linalg.norm(a[1] - b[0]) > tol:
             return "curvature jump at a join (G2)"
     return ""
@@ -229,6 +231,13 @@ def replan_avoidance(
         config: :class:`GradientConfig` (None: defaults).
         dtype: float dtype (default JAX's default float).
 
+    The gradient method runs ``config.quick`` first (a screened solve) and the
+    full solve only when that does not certify; each pass is one jitted call
+    (solve and exact certificate together, compiled once per static config,
+    capacity and dtype). In float32 a certified result is also re-checked in
+    float64 NumPy (dense clearance with the Lipschitz gap, ``|κ|``, G² within
+    ``1e-3 κmax``) and reported infeasible when that fails.
+
     Returns:
         :class:`ReplanResult`; ``feasible`` False with ``reason`` when no
         certified path was found (e.g. an obstacle covers the goal).
@@ -275,7 +284,9 @@ def replan_avoidance(
     iters = 0
     for level, cfg in enumerate(pass_configs(config, method)):
         # one jitted call (solve + certificate), one transfer per pass
-        out = jax.device_get(_replan_jit(case, _config_for(cfg, case.start.dtype), method))
+        out = jax.device_get(
+            _replan_jit(case, _config_for(cfg, case.start.dtype), method)
+        )
         iters += int(out["iterations"])
         out["escalated"] = level > 0
         if blocked or _margins_ok(out["margins"]):
@@ -540,7 +551,9 @@ class BatchReplanResult:
             segment_length=self.segment_length[i][segm],
             segment_energy=self.segment_energy[i][segm],
             max_curvature=float(self.max_curvature[i]),
-            margins={k: float(v) for k, v in zip(MARGIN_NAMES, self.margins[i])},
+            margins={
+                k: float(v) for k, v in zip(MARGIN_NAMES, self.margins[i], strict=True)
+            },
             feasible=bool(self.feasible[i]),
             feasible_g1=bool(self.feasible_g1[i]),
             reason=self.reasons[i],
@@ -633,9 +646,7 @@ def replan_avoidance_batch(
         n,
         lambda o: len(o) == 0 or not isinstance(o[0], (list, tuple)),
     )
-    lims = _per_case(
-        "limits", limits, n, lambda x: isinstance(x, AvoidanceLimits)
-    )
+    lims = _per_case("limits", limits, n, lambda x: isinstance(x, AvoidanceLimits))
     for i, lim in enumerate(lims):
         if not isinstance(lim, AvoidanceLimits):
             raise TypeError(
@@ -716,7 +727,7 @@ def replan_avoidance_batch(
         elif not ok[i]:
             bad = [
                 f"{k} margin {v:.3g}"
-                for k, v in zip(MARGIN_NAMES, margins[i])
+                for k, v in zip(MARGIN_NAMES, margins[i], strict=True)
                 if not v >= 0
             ]
             reasons.append("violated: " + ", ".join(bad))

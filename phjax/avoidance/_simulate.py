@@ -556,8 +556,15 @@ def simulate_flight(
             replanned_now.append(i)
         if equal and speed_range is not None and replanned_now:
             note = _retime(
-                chains, flown, limits, veh, now, replanned_now, (lo_f, hi_f),
-                arrival_tolerance_s, retimings,
+                chains,
+                flown,
+                limits,
+                veh,
+                now,
+                replanned_now,
+                (lo_f, hi_f),
+                arrival_tolerance_s,
+                retimings,
             )
             timing_note = note or timing_note
     # finish: the rest of every chain is flown
@@ -654,7 +661,9 @@ def _retime(chains, flown, limits, veh, now, replanned, factors, tol, log):
         if not rest:
             return f"vehicle {veh[i].name} is arriving: no re-timing"
         pieces.append((f, rest))
-        trial[i] = _Chain(_stack_segments(rest), np.ones(len(rest), bool), now, speeds[i])
+        trial[i] = _Chain(
+            _stack_segments(rest), np.ones(len(rest), bool), now, speeds[i]
+        )
     sep = _separation_margin(trial, limits, now, target)
     if sep < 0:
         return (
