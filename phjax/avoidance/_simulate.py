@@ -537,7 +537,8 @@ def simulate_flight(
             flown_part, _ = chains[i].cut(now)
             flown[i].extend(flown_part)
             joins.append(_join_gaps(veh[i].name, p, u, kap, res))
-            chains[i] = _Chain(res.curves, res.segment_mask, now, veh[i].speed)
+            # fly at the speed the replan certified separation for (re-timed or not)
+            chains[i] = _Chain(res.curves, res.segment_mask, now, limits[i].speed)
             replans.append(res)
             events.append(
                 {
