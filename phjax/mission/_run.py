@@ -208,7 +208,7 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
     say("fly: cameras on, pop-up obstacles detected and avoided")
     flight = simulate_flight(scenario, method=cfg.avoid_method,
                              initial=_initial(plans, groups, n), seed=seed,
-                             altitudes=cfg.altitudes)
+                             altitudes=cfg.altitudes, speed_range=None)
     times["avoid"] = time.perf_counter() - t0
 
     flown = [_segments(f) for f in flight.flown]
@@ -435,5 +435,5 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     curves = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[r.curves for r in res])
     mask = np.stack([np.asarray(r.segment_mask) for r in res])
     fl = simulate_flight(sub, method=cfg.avoid_method, initial=(curves, mask),
-                         seed=seed + 1)
+                         seed=seed + 1, speed_range=None)
     return res, fl, [_segments(f) for f in fl.flown]
