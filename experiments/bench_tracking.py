@@ -45,8 +45,8 @@ def main(argv=None) -> int:
     problem = tracking_problem(s, cfg, num_steps=a.steps, dtype=dt)
     params = preset_params(a.method, cfg, dtype=dt)
     keys = jr.split(jr.PRNGKey(0), a.runs)
-    rule = "orbit" if a.method == "orbit" else "chase"
-    f = jax.jit(lambda p, q, k: _run(p, q, k, rule, False))
+    orbit = jnp.asarray(a.method == "orbit")
+    f = jax.jit(lambda p, q, k: _run(p, q, k, orbit, False))
     t0 = time.perf_counter()
     compiled = f.lower(problem, params, keys).compile()
     compile_s = time.perf_counter() - t0

@@ -24,6 +24,7 @@ from phjax.tracking import (
     tune_tracking,
 )
 from phjax.tracking._api import _from_raw, _to_raw, _value_and_grad, preset_params
+from phjax.tracking._loop import run_episodes
 
 pytestmark = pytest.mark.xdist_group("tracking")
 
@@ -161,10 +162,12 @@ def _end_curvatures(cp):
 
 
 def test_flown_paths_are_g2_at_every_extension(noisy):
+    # receding horizon: a new G² plan at every acquisition, so every joint
+    # between consecutive flown pieces is a plan joint and must be exact
     for r in range(RUNS):
         for i in range(2):
             cp = noisy.pieces[r, :, i][noisy.piece_mask[r, :, i]]  # time order
-            assert len(cp) > STEPS  # pieces of several extensions
+            assert len(cp) >= STEPS
             np.testing.assert_allclose(cp[1:, 0], cp[:-1, 5], atol=1e-9)  # G0
             t0 = cp[1:, 1] - cp[1:, 0]
             t1 = cp[:-1, 5] - cp[:-1, 4]
@@ -172,13 +175,15 @@ def test_flown_paths_are_g2_at_every_extension(noisy):
                 np.linalg.norm(t1, axis=-1)
             np.testing.assert_allclose(cosang, 1.0, atol=1e-9)  # G1
             k0, k1 = _end_curvatures(cp[..., :2])
-            jumps = np.abs(k0[1:] - k1[:-1])
-            # G2: every joint inside an extension is exact; at the extension
-            # joints the Gauss-Newton residual is what the loop reports
-            reported = noisy.steps["jump"][r, :, i]
-            assert np.max(jumps) <= np.max(reported) + 1e-9
-            assert np.mean(jumps <= 1e-6) >= 0.85
-    assert noisy.metrics["curvature_jump"] <= np.max(noisy.steps["jump"]) + 1e-9
+            np.testing.assert_allclose(k0[1:], k1[:-1], atol=1e-9)  # G2
+    assert noisy.metrics["curvature_jump"] <= 1e-9
+
+
+def test_flown_paths_respect_the_curvature_bound(noisy):
+    # exact certificate (polynomial roots) on every flown piece
+    assert noisy.metrics["max_curvature"] <= 0.1
+    assert noisy.metrics["curvature_margin"] >= 0.0
+    assert noisy.metrics["feasible"]
 
 
 def test_start_curvature_is_honoured_g2(scenario, noisy):
@@ -243,13 +248,21 @@ def test_tuning_gradient_is_finite_and_matches_finite_differences(tuning):
     v, g = _value_and_grad(raw, base, problem, keys, SETTLE)
     leaves = jax.tree_util.tree_leaves(g)
     assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
-    name = "mag_gain"
-    h = 1e-6
-    up = {**raw, name: raw[name] + h}
-    dn = {**raw, name: raw[name] - h}
-    fd = (float(_value_and_grad(up, base, problem, keys, SETTLE)[0])
-          - float(_value_and_grad(dn, base, problem, keys, SETTLE)[0])) / (2 * h)
-    np.testing.assert_allclose(float(g[name]), fd, rtol=2e-3, atol=1e-6)
+    # the candidate choice is discrete: finite differences at the recorded
+    # choices (replayed), where the loop is smooth in the parameters
+    params = _from_raw(raw, base)  # the very values the objective sees
+    chosen = run_episodes(problem, params, keys, method="thesis", record=True)[
+        "chosen"]
+    _, g_f = _value_and_grad(raw, base, problem, keys, SETTLE, chosen)
+    for name in ("lead_time", "mag_gain"):
+        h = 1e-5
+        up = {**raw, name: raw[name] + h}
+        dn = {**raw, name: raw[name] - h}
+        fd = (float(_value_and_grad(up, base, problem, keys, SETTLE, chosen)[0])
+              - float(_value_and_grad(dn, base, problem, keys, SETTLE, chosen)[0])
+              ) / (2 * h)
+        np.testing.assert_allclose(float(g_f[name]), fd, rtol=1e-3, atol=1e-6)
+    assert abs(float(g_f["lead_time"])) + abs(float(g_f["mag_gain"])) > 1e-6
 
 
 def test_tune_tracking_improves_its_objective(scenario):
@@ -331,7 +344,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 def test_chase_params_are_data_not_static():
     p = ChaseParams.create(lead_time=1.0)
     leaves = jax.tree_util.tree_leaves(p)
-    assert len(leaves) == 7
+    assert len(leaves) == 9
     assert all(isinstance(x, jnp.ndarray) for x in leaves)
     raw = _to_raw(p)
     back = _from_raw(raw, p)

@@ -35,7 +35,7 @@ PRESETS = {
     "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                    mag_floor=3.0, end_length=2.0),
     "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
-                  mag_floor=3.0, end_length=2.0),
+                  mag_floor=3.0, end_length=2.0, vis_weight=4.0, rule_bonus=0.5),
 }
 
 
@@ -58,8 +58,8 @@ class TrackingResult:
         fix: ``(R, T)`` 0 none, 1 single-camera ground fix, 2 triangulated.
         positions: ``(R, T, N, 3)`` UAV positions at the acquisitions;
             headings ``(R, T, N)`` [rad].
-        pieces: ``(R, T, N, 4, 6, 3)`` control points of the pieces flown in each
-            interval, ``piece_mask`` ``(R, T, N, 4)``: the UAVs' flown paths.
+        pieces: ``(R, T, N, 2, 6, 3)`` control points of the pieces flown in each
+            interval, ``piece_mask`` ``(R, T, N, 2)``: the UAVs' flown paths.
         steps: per-step scalars of every run (errors, NEES, coverage, margins).
         metrics: the summary (``coverage_one``, ``coverage_two``, ``rmse_m``,
             ``convergence_time_s``, ``nees_mean``, ``min_separation``,
@@ -157,15 +157,16 @@ def _certify(pieces, starts, mask):
     curve = PHQuintic(flat_cp, flat_pre)
     L = np.asarray(jnp.mean(jnp.asarray(_speed(flat_pre)), -1))
     ok = m & (L > 1e-9)
-    kmax = np.where(ok, np.asarray(max_curvature(curve)), 0.0).reshape(R, T, N, 4)
+    S = mask.shape[3]
+    kmax = np.where(ok, np.asarray(max_curvature(curve)), 0.0).reshape(R, T, N, S)
     energy = np.where(ok, np.nan_to_num(np.asarray(bending_energy(curve))), 0.0)
-    energy = energy.reshape(R, T, N, 4)
-    ok = ok.reshape(R, T, N, 4)
+    energy = energy.reshape(R, T, N, S)
+    ok = ok.reshape(R, T, N, S)
     # joints between consecutive flown pieces of a UAV (time-major order)
     k0, k1 = _curvature_np(cp)  # (R, T, N, 4)
-    order = np.moveaxis(ok, 2, 1).reshape(R, N, T * 4)
-    ks = np.moveaxis(k0, 2, 1).reshape(R, N, T * 4)
-    ke = np.moveaxis(k1, 2, 1).reshape(R, N, T * 4)
+    order = np.moveaxis(ok, 2, 1).reshape(R, N, T * S)
+    ks = np.moveaxis(k0, 2, 1).reshape(R, N, T * S)
+    ke = np.moveaxis(k1, 2, 1).reshape(R, N, T * S)
     jump = np.zeros((R, N))
     for r in range(R):  # host-side bookkeeping over the recorded runs
         for i in range(N):
@@ -308,8 +309,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     alt = np.asarray(problem.altitude)
     final_pose = _final_pose(out, problem)
     vehicles, kmax_exact, jumps = [], None, None
-    pieces3 = np.zeros((runs, problem.num_steps, problem.num_agents, 4, 6, 3))
-    pmask = np.zeros((runs, problem.num_steps, problem.num_agents, 4), bool)
+    pieces3 = np.zeros((runs, problem.num_steps, problem.num_agents, 2, 6, 3))
+    pmask = np.zeros((runs, problem.num_steps, problem.num_agents, 2), bool)
     if record:
         if certify:
             kmax_exact, energy, jumps, cp, ok = _certify(
@@ -393,7 +394,7 @@ def _from_raw(raw, base: ChaseParams) -> ChaseParams:
 
 
 def tuning_objective(params: ChaseParams, problem: TrackingProblem, keys, *,
-                     settle_steps: int = 0, method: str = "gradient"):
+                     settle_steps: int = 0, method: str = "gradient", force=None):
     """Smooth objective of the tuned rule (lower is better), batched over ``keys``.
 
     ``−E[p_two] − ½ E[p_one] + E[|p̂ − p|²]/σ² + E[κ penalty] + E[separation and
@@ -401,17 +402,32 @@ def tuning_objective(params: ChaseParams, problem: TrackingProblem, keys, *,
     soft field of view, the estimation (triangulation + filter) error in units of
     ``σ = 1 m``, and the bounds as softplus penalties (SPEC §1.5-§1.6).
     """
-    out = run_episodes(problem, params, keys, method=method, record=False)
+    out = run_episodes(problem, params, keys, method=method, record=False, force=force)
     err = jnp.mean(out["err2"][:, settle_steps:])
     return (-jnp.mean(out["soft_two"]) - 0.5 * jnp.mean(out["soft_one"])
             + 0.01 * err + 0.1 * jnp.mean(out["curv_pen"])
             + 0.1 * jnp.mean(out["sep_pen"]) + 0.1 * jnp.mean(out["comm_pen"]))
 
 
+def _value_and_grad(raw, base, problem, keys, settle, force=None):
+    if force is None:
+        force = jnp.full((keys.shape[0], problem.num_steps, problem.num_agents), -1)
+    force = jnp.asarray(force, jnp.int32)  # one dtype: one compile
+    return _value_and_grad_jit(raw, base, problem, keys, settle, force)
+
+
 @functools.partial(jax.jit, static_argnums=4)
-def _value_and_grad(raw, base, problem, keys, settle):
-    return jax.value_and_grad(lambda r: tuning_objective(
-        _from_raw(r, base), problem, keys, settle_steps=settle))(raw)
+def _value_and_grad_jit(raw, base, problem, keys, settle, force):
+    """Objective and its gradient in forward mode: six parameters, so one
+    batched ``jvp`` through the scanned loop (``jax.jacfwd``) compiles several
+    times faster than reverse mode and needs no stored residuals."""
+    def f(r):
+        v = tuning_objective(_from_raw(r, base), problem, keys, settle_steps=settle,
+                             force=force)
+        return v, v
+
+    g, v = jax.jacfwd(f, has_aux=True)(raw)
+    return v, g
 
 
 def tune_tracking(scenario: Scenario, *, runs: int = 4, steps: int = 60, key=None,

@@ -184,7 +184,7 @@ def g2_extension(p, psi, kappa, mid, psi_mid, end, psi_end, lam_nominal, *, iter
     # nominal length and 60 degrees: no cusps, no runaway loops
     lo = x0 - jnp.asarray([1.0, 1.0, 1.0, 1.0, 1.0, 1.05], dt)
     hi = x0 + jnp.asarray([1.0, 1.0, 1.0, 1.0, 1.0, 1.05], dt)
-    x, _ = jax.lax.scan(step, x0, None, length=iters)
+    x = jax.lax.scan(step, x0, None, length=iters)[0] if iters > 0 else x0
     jumps = residual(x) / scale
     pa, pb, m = build(x)
     return jnp.stack([pa, pb]), jnp.stack([p, m]), jumps
@@ -283,3 +283,135 @@ def flown_pieces(pre, starts, s0, s1):
     ps = jnp.stack([_point(starts[0], pre[0], ta0), _point(starts[1], pre[1], tb0)])
     mask = jnp.stack([ta1 > ta0, tb1 > tb0])
     return pieces, ps, mask
+
+
+# ----------------------------------------------------------------------------
+# exact G² chaining, the relaxing fallback, arc primitives, curvature checks
+
+
+def _im(a, b):
+    """``Im(conj(a) b)`` for complex numbers as real pairs."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def fix_start_curvature(pre, kappa):
+    """Segment preimage ``(3, 2)`` with ``w1`` moved along ``i w0`` so that its
+    start curvature ``4 Im(w̄0 w1)/|w0|⁴`` equals ``kappa`` exactly.
+
+    Start point and tangent are untouched (``w0`` is), the end tangent too
+    (``w2``); the end point and end curvature move with the correction.
+    """
+    w0, w1, w2 = pre[0], pre[1], pre[2]
+    n0 = jnp.sum(w0 * w0)
+    s = safe_div(0.25 * kappa * n0 * n0 - _im(w0, w1), n0)
+    w1 = w1 + s * jnp.stack([-w0[1], w0[0]])
+    return jnp.stack([w0, w1, w2])
+
+
+def g2_chain(p, pre, kappa):
+    """A two-segment plan made exactly G² at its start and at its joint.
+
+    Segment A's start curvature is set to ``kappa`` (:func:`fix_start_curvature`),
+    segment B is moved to start where A now ends and its start curvature set
+    to A's end curvature. Whatever ``pre`` ``(2, 3, 2)`` came from (a converged
+    or unconverged Gauss–Newton solve, a nominal guess), the result is G² at
+    ``p`` and at the joint by construction; only its shape (and so its
+    curvature bound) depends on how close to G² ``pre`` already was.
+
+    Returns:
+        ``(preimage (2, 3, 2), starts (2, 2))``.
+    """
+    pa = fix_start_curvature(pre[0], kappa)
+    m = control_points_from_preimage(p, pa)[5]
+    _, ka1 = _end_curvatures(pa)
+    pb = fix_start_curvature(pre[1], ka1)
+    return jnp.stack([pa, pb]), jnp.stack([p, m])
+
+
+def _relax_segment(sq, kappa, length):
+    """Preimage ``w(t) = √λ ŵ (1 + i c t)`` with ``c = κ0 λ / 2``: the curvature
+    ``κ(t) = κ0 / (1 + c² t²)²`` relaxes monotonically from ``κ0`` (never above
+    ``|κ0|``); length ``λ (1 + c²/3) = length`` (Newton on the cubic in ``λ``)."""
+    k2 = kappa * kappa
+    flat = k2 * length * length < 1e-12
+    big = jnp.cbrt(12.0 * length / jnp.where(flat, 1.0, k2))
+    lam = jnp.where(flat, length, jnp.minimum(length, big))  # both >= the root
+    for _ in range(6):  # increasing convex cubic: Newton from above converges
+        f = lam + kappa * kappa * lam**3 / 12.0 - length
+        lam = lam - f / (1.0 + 0.25 * kappa * kappa * lam * lam)
+    c = 0.5 * kappa * lam
+    w0 = jnp.sqrt(lam) * sq
+    iw0 = jnp.stack([-w0[1], w0[0]])
+    return jnp.stack([w0, w0 + 0.5 * c * iw0, w0 + c * iw0])
+
+
+def relax_plan(p, psi, kappa, length):
+    """The fallback plan: two relaxing segments of ``length`` each from
+    ``(p, ψ, κ)``; exactly G² at ``p`` and at its joint and ``|κ| <= |κ0|``
+    everywhere, so it is feasible whenever the current pose is."""
+    sq = csqrt(heading_vector(psi))
+    pa = _relax_segment(sq, kappa, length)
+    _, ka1 = _end_curvatures(pa)
+    w2 = pa[2]
+    sq_b = safe_div(w2, jnp.sqrt(jnp.sum(w2 * w2)))
+    pb = _relax_segment(sq_b, ka1, length)
+    m = control_points_from_preimage(p, pa)[5]
+    return jnp.stack([pa, pb]), jnp.stack([p, m])
+
+
+def _arc_end(p, psi, c, length):
+    """End pose of the circular arc of curvature ``c`` and ``length`` from ``(p, ψ)``."""
+    half = 0.5 * c * length
+    small = jnp.abs(half) < 1e-6
+    hs = jnp.where(small, 1.0, half)
+    sinc = jnp.where(small, 1.0 - half * half / 6.0, jnp.sin(hs) / hs)
+    return p + length * sinc * heading_vector(psi + half), psi + 2.0 * half
+
+
+def arc_plan(p, psi, kappa, c, len_a, len_b):
+    """A turn primitive: segment A eases from ``κ`` towards ``c`` (the Hermite
+    interpolant of the arc of curvature ``(κ + c)/2`` over ``len_a``), segment
+    B holds ``c`` over ``len_b``; near-arc branch, nominal magnitudes = arc
+    lengths, then made exactly G² by :func:`g2_chain`."""
+    sq0 = csqrt(heading_vector(psi))
+    m, psim = _arc_end(p, psi, 0.5 * (kappa + c), len_a)
+    e, psie = _arc_end(m, psim, c, len_b)
+    sq1 = _rotate_sqrt(sq0, psim - psi)  # continuous square roots: no branch search
+    sq2 = _rotate_sqrt(sq1, psie - psim)
+    la, lb = jnp.asarray(len_a, p.dtype), jnp.asarray(len_b, p.dtype)
+    one = jnp.ones((), p.dtype)
+
+    def seg(p0, s0, p1, s1, lam0, lam1):
+        ref = jax.lax.stop_gradient(safe_sqrt(lam0) * s0 + safe_sqrt(lam1) * s1)
+        return _preimage(p0, s0, p1, s1, lam0, lam1, one, one, ref)
+
+    pre = jnp.stack([seg(p, sq0, m, sq1, la, la), seg(m, sq1, e, sq2, lb, lb)])
+    return g2_chain(p, pre, kappa)
+
+
+def _kappa_at(pre, t):
+    w, dw = _eval_w(pre, t)
+    n2 = jnp.sum(w * w, -1)
+    return safe_div(2.0 * _im(w, dw), n2 * n2)
+
+
+def checked_max_curvature(pre, nodes: int = 33):
+    """``max |κ|`` of a segment ``(3, 2)`` for screening: a grid of ``nodes``
+    parameters refined by the vertex of the parabola through the best node and
+    its neighbours (no gradient).
+
+    A dense sample, used with a relative margin below ``κ_max``; the exact
+    certificate (polynomial roots, :func:`phjax.max_curvature`) is taken on the
+    flown pieces afterwards.
+    """
+    pre = jax.lax.stop_gradient(pre)
+    ts = jnp.linspace(0.0, 1.0, nodes, dtype=pre.dtype)
+    k = jnp.abs(_kappa_at(pre, ts[:, None]))
+    i = jnp.clip(jnp.argmax(k), 1, nodes - 2)
+    km, k0, kp = k[i - 1], k[i], k[i + 1]
+    den = km - 2.0 * k0 + kp
+    h = 1.0 / (nodes - 1)
+    off = jnp.clip(safe_div(0.5 * (km - kp), den), -1.0, 1.0)
+    tv = jnp.clip(ts[i] + off * h, 0.0, 1.0)
+    kv = jnp.abs(_kappa_at(pre, tv))
+    return jnp.maximum(jnp.max(k), kv)

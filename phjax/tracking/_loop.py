@@ -44,12 +44,20 @@ from ..perception._camera import (
 from ..perception._coverage import coverage_probability
 from ..perception._kalman import constant_velocity_model, kalman_predict, kalman_update
 from ..perception._triangulation import _triangulate
+from ..geometry._curve import control_points_from_preimage
 from ._chase import (
+    _end_curvatures,
+    _eval_w,
+    _kappa_at,
+    arc_plan,
+    checked_max_curvature,
     flown_pieces,
+    g2_chain,
     g2_extension,
     heading_vector,
     plan_end,
     plan_pose,
+    relax_plan,
     safe_atan2,
     segment_lengths,
 )
@@ -64,7 +72,7 @@ METHODS = ("thesis", "orbit", "gradient")
 @functools.partial(
     jax.tree_util.register_dataclass,
     data_fields=["lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
-                 "end_length", "orbit_radius"],
+                 "end_length", "orbit_radius", "vis_weight", "rule_bonus"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +88,14 @@ class ChaseParams:
     rule is ``lead_time = look_gain = heading_gain = 0`` (end pose = estimate at
     the UAV's altitude, heading = start heading). ``orbit_radius`` [m] is the
     stand-off radius of the ``"orbit"`` method.
+
+    Selection among the candidate bank (see :func:`_select`): a candidate's
+    score is its pursuit of the rule's intermediate point, plus ``rule_bonus``
+    for the rule's own G² extension, plus ``vis_weight`` times the fraction of
+    its samples from which the filter's predicted target is in view (not for
+    ``"orbit"``). ``rule_bonus`` large and ``vis_weight = 0``: the rule whenever
+    its extension passes the curvature screen. Both act through a discrete
+    choice, so they are not tuned by gradient.
     """
 
     lead_time: jax.Array
@@ -89,14 +105,18 @@ class ChaseParams:
     mag_floor: jax.Array
     end_length: jax.Array
     orbit_radius: jax.Array
+    vis_weight: jax.Array
+    rule_bonus: jax.Array
 
     @classmethod
     def create(cls, *, lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
-               mag_floor=3.0, end_length=2.0, orbit_radius=30.0, dtype=None):
+               mag_floor=3.0, end_length=2.0, orbit_radius=30.0, vis_weight=0.0,
+               rule_bonus=1e3, dtype=None):
         dt = jnp.result_type(float) if dtype is None else dtype
         vals = dict(lead_time=lead_time, look_gain=look_gain, heading_gain=heading_gain,
                     mag_gain=mag_gain, mag_floor=mag_floor, end_length=end_length,
-                    orbit_radius=orbit_radius)
+                    orbit_radius=orbit_radius, vis_weight=vis_weight,
+                    rule_bonus=rule_bonus)
         return cls(**{k: jnp.asarray(v, dt) for k, v in vals.items()})
 
     def to_dict(self) -> dict:
@@ -132,7 +152,9 @@ class TrackingProblem:
         soft_tau: smoothing width of the soft field of view (tuning only).
         target: :class:`TargetModel`.
         num_steps: acquisitions per episode (static); frame: ``"rmf"`` or
-            ``"frenet"`` (static); newton_iters: G² solve steps (static).
+            ``"frenet"`` (static); newton_iters: Gauss–Newton steps of the rule's
+            G² solve (static; 0: nominal magnitudes, the plan made G² by
+            :func:`g2_chain` alone).
     """
 
     start: jax.Array
@@ -222,20 +244,22 @@ def _orbit_goal(params, aim, vel, p, V, horizon):
     return m, safe_atan2(vm[1], vm[0]), e, safe_atan2(ve[1], ve[0])
 
 
-def _goal(method, params, est, p, psi, V, alt, dt, kmax, look):
-    """Intermediate and end pose plus nominal magnitudes for one UAV."""
+def _goal(orbit, params, est, p, psi, V, dt, kmax, look):
+    """Intermediate and end pose plus nominal magnitudes for one UAV: the chase
+    rule's, or (``orbit`` true, an array so that all methods share a compile)
+    the stand-off orbit's."""
     aim = est[:2] + params.lead_time * est[3:5]
     floor = params.mag_floor / kmax
     D = params.end_length * V * dt
-    if method == "orbit":
-        m, psim, e, psie = _orbit_goal(params, aim, est[3:5], p, V, 2.0 * D / V)
-    else:
-        diff = aim - p
-        bearing = safe_atan2(diff[1], diff[0])
-        psim = psi + params.heading_gain * _wrap(bearing - psi)
-        m = aim - params.look_gain * look * heading_vector(psim)
-        psie = psim
-        e = m + D * heading_vector(psim)
+    om, opsim, oe, opsie = _orbit_goal(params, aim, est[3:5], p, V, 2.0 * D / V)
+    diff = aim - p
+    bearing = safe_atan2(diff[1], diff[0])
+    psim = psi + params.heading_gain * _wrap(bearing - psi)
+    m = aim - params.look_gain * look * heading_vector(psim)
+    psie = psim
+    e = m + D * heading_vector(psim)
+    m, psim = jnp.where(orbit, om, m), jnp.where(orbit, opsim, psim)
+    e, psie = jnp.where(orbit, oe, e), jnp.where(orbit, opsie, psie)
     chord = safe_norm(m - p)
     chord2 = safe_norm(e - m)
     g = params.mag_gain
@@ -267,7 +291,140 @@ def _pairs(c, alive, rs):
     return dist, pair, need, min_sep, max_d
 
 
-def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
+#: Turn primitives of the candidate bank: end curvatures as fractions of κ_max.
+ARC_FRACTIONS = (-0.85, -0.5, -0.2, 0.0, 0.2, 0.5, 0.85)
+#: Relative margin of the in-loop curvature screen below κ_max.
+SCREEN_MARGIN = 5e-3
+
+
+def _bernstein5(ts, dtype):
+    from math import comb
+
+    t = jnp.asarray(ts, dtype)
+    return jnp.stack([comb(5, k) * (1 - t) ** (5 - k) * t**k for k in range(6)], -1)
+
+
+def _candidates(orbit, params, pb, est, p, psi, kappa, look):
+    """The candidate bank of one UAV: ``(pre (K, 2, 3, 2), starts (K, 2, 2),
+    goal point (2,))``, every plan exactly G² at ``(p, ψ, κ)``.
+
+    Candidate 0 is the method's goal extension (the damped Gauss–Newton G²
+    solve of :func:`g2_extension` towards the rule's intermediate and end
+    poses), then one turn primitive per :data:`ARC_FRACTIONS` (:func:`arc_plan`),
+    last the relaxing fallback (:func:`relax_plan`, feasible by construction).
+    """
+    V, dt, kmax = pb.speed, pb.dt, pb.max_curvature
+    m, psim, e, psie, lam = _goal(orbit, params, est, p, psi, V, dt, kmax, look)
+    pg, _, _ = g2_extension(p, psi, kappa, m, psim, e, psie, lam, iters=pb.newton_iters)
+    pg, sg = g2_chain(p, pg, kappa)
+    step = V * dt
+    fr = jnp.asarray(ARC_FRACTIONS, p.dtype)
+    pa, sa = jax.vmap(lambda c: arc_plan(p, psi, kappa, c * kmax, 1.5 * step,
+                                         3.0 * step))(fr)
+    pf, sf = relax_plan(p, psi, kappa, 1.5 * step)
+    pre = jnp.concatenate([pg[None], pa, pf[None]])
+    starts = jnp.concatenate([sg[None], sa, sf[None]])
+    return pre, starts, m
+
+
+def _predicted_visibility(pb, pre, starts, est, nodes, frame):
+    """Fraction of plan samples ``(K, 2·len(nodes))`` from which the camera sees
+    the target predicted by the filter (constant velocity) at that time."""
+    cam = pb.camera
+    B = _bernstein5(nodes, pre.dtype)  # (J, 6)
+    cp = jax.vmap(jax.vmap(control_points_from_preimage))(starts, pre)  # (K,2,6,2)
+    pos = jnp.einsum("jk,cskd->csjd", B, cp)
+    w, _ = jax.vmap(jax.vmap(jax.vmap(_eval_w, (None, 0)), (0, None)), (0, None))(
+        pre, jnp.asarray(nodes, pre.dtype))  # (K, 2, J, 2)
+    r1 = jnp.stack([w[..., 0] ** 2 - w[..., 1] ** 2, 2 * w[..., 0] * w[..., 1]], -1)
+    head = safe_atan2(r1[..., 1], r1[..., 0])
+    L = segment_lengths(pre)  # (K, 2)
+    t = jnp.asarray(nodes, pre.dtype)
+    s = jnp.stack([L[:, :1] * t, L[:, :1] + L[:, 1:] * t], 1)  # (K, 2, J)
+    tau = s / pb.speed
+    X = est[:3] + tau[..., None] * est[3:6]
+    X = X.at[..., 2].set(pb.ground_z)
+    c = jnp.concatenate([pos, jnp.broadcast_to(pb.altitude, pos.shape[:-1])[..., None]],
+                        -1)
+    kap = jnp.zeros_like(head) if frame == "rmf" else jax.vmap(jax.vmap(
+        jax.vmap(_kappa_at_t, (None, 0)), (0, None)), (0, None))(pre, t)
+    R = camera_pose_from_frame(_path_frame(head, kap, frame), pb.tilt)
+    vis = _fov(cam, R, c, X, pb.soft_tau, jnp.asarray(10.0, pre.dtype), soft=False)
+    return jnp.mean(vis.astype(pre.dtype), (-1, -2))
+
+
+def _kappa_at_t(pre, t):
+    return _kappa_at(pre, t)
+
+
+def _select(orbit, params, pb, est, p, psi, kappa, look, i_v, force):
+    """Choose one candidate per the method's score among those passing the
+    curvature screen; the relaxing fallback when none does. Returns the plan,
+    the chosen index and the screened ``max |κ|`` of the bank."""
+    sub = _agent(pb, i_v)
+    pre, starts, m = _candidates(orbit, params, sub, est, p, psi, kappa, look)
+    K = pre.shape[0]
+    # screen what can be flown this interval: segment A, and B when A is shorter
+    # than V Δt (the rest of the plan is replaced at the next acquisition)
+    kseg = jax.vmap(jax.vmap(checked_max_curvature))(pre)  # (K, 2)
+    lens = segment_lengths(pre)
+    step = sub.speed * sub.dt
+    kchk = jnp.maximum(kseg[:, 0], jnp.where(lens[:, 0] < step, kseg[:, 1], 0.0))
+    kmax = sub.max_curvature
+    thr = jnp.maximum(kmax * (1.0 - SCREEN_MARGIN), jnp.abs(kappa))
+    total = jnp.sum(lens, -1)
+    ok = (kchk <= thr) & (total >= 1.02 * sub.speed * sub.dt) & jnp.isfinite(kchk)
+    ok = ok.at[K - 1].set(True)
+    # pursuit of the rule's intermediate point by the plan's end pose
+    ends = jax.vmap(lambda pr, st: plan_end(pr, st))(pre, starts)
+    e, he = ends[0], ends[1]
+    to_m = m - e
+    dist = safe_norm(to_m) / (safe_norm(m - p) + sub.speed * sub.dt)
+    herr = jnp.abs(_wrap(safe_atan2(to_m[:, 1], to_m[:, 0]) - he)) / jnp.pi
+    score = -dist - 0.5 * herr
+    score = score.at[0].add(params.rule_bonus)
+    score = score.at[K - 1].add(-10.0)
+    vis = _predicted_visibility(sub, pre, starts, est, (1 / 3, 2 / 3, 1.0), pb.frame)
+    # terminal term: at the plan's end the predicted target lies comfortably
+    # ahead (forward offset in [ℓ/4, 2ℓ], lateral within ℓ, ℓ the look distance),
+    # so that the next plans can keep it in view instead of overflying it
+    tau = total / sub.speed
+    rel = est[:2] + tau[:, None] * est[3:5] - e
+    hv = heading_vector(he)
+    fwd = jnp.sum(rel * hv, -1)
+    lat = jnp.abs(rel[:, 0] * hv[:, 1] - rel[:, 1] * hv[:, 0])
+    good = (fwd >= 0.25 * look) & (fwd <= 2.0 * look) & (lat <= look)
+    vis = vis + good.astype(vis.dtype)
+    score = score + jnp.where(orbit, 0.0, params.vis_weight) * vis
+    score = jnp.where(ok, jax.lax.stop_gradient(score), -jnp.inf)
+    # ``force >= 0`` replays a recorded choice (gradient checks at fixed choices)
+    k = jax.lax.stop_gradient(jnp.where(force >= 0, force, jnp.argmax(score)))
+    return pre[k], starts[k], k, kchk[k]
+
+
+def _agent(pb, i):
+    """Per-UAV scalars of a problem (speed, dt, κ_max, altitude) as a light view."""
+    return _AgentView(speed=pb.speed[i], dt=pb.dt, max_curvature=pb.max_curvature[i],
+                      altitude=pb.altitude[i], camera=pb.camera, tilt=pb.tilt,
+                      soft_tau=pb.soft_tau, ground_z=pb.ground_z,
+                      newton_iters=pb.newton_iters, frame=pb.frame)
+
+
+@dataclasses.dataclass(frozen=True)
+class _AgentView:
+    speed: jax.Array
+    dt: jax.Array
+    max_curvature: jax.Array
+    altitude: jax.Array
+    camera: PinholeCamera
+    tilt: jax.Array
+    soft_tau: jax.Array
+    ground_z: jax.Array
+    newton_iters: int
+    frame: str
+
+
+def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
              record: bool):
     pb = problem
     dt_ = pb.start.dtype
@@ -291,24 +448,16 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
     var = jnp.stack([pb.init_sigma**2, pb.init_sigma**2, jnp.asarray(1.0, dt_)])
     P0 = jnp.diag(jnp.concatenate([var, jnp.broadcast_to(
         pb.init_velocity_sigma**2, (3,))]))
-    def extend(p, psi, kappa, est):
-        """A new extension from the poses ``(p, ψ, κ)`` ``(N, ...)`` to the goals."""
-        goal = functools.partial(_goal, method, params, est)
-        m, psim, e, psie, lam = jax.vmap(goal)(p, psi, pb.speed, pb.altitude,
-                                               jnp.broadcast_to(pb.dt, (N,)),
-                                               pb.max_curvature, look)
-        ext = functools.partial(g2_extension, iters=pb.newton_iters)
-        return jax.vmap(ext)(p, psi, kappa, m, psim, e, psie, lam)
-
-    # the first extension is planned at t = 0 from the start pose (p, ψ, κ0) and
-    # the prior: the flown path is G² with the incoming path there
-    pre0, st0, _ = extend(pb.start, pb.heading, pb.start_curvature, x0)
-    carry0 = (pre0, st0, jnp.zeros(N, dt_), x0, P0, tstate, k_loop)
     step_len = pb.speed * pb.dt
+    idx = jnp.arange(N)
 
-    def body(carry, k):
-        pre, starts, s, x, P, ts, key = carry
-        p, psi, kappa = jax.vmap(plan_pose)(pre, starts, s)
+    # the pose (p, ψ, κ) of every UAV; at t = 0 the start pose with the incoming
+    # path's curvature, so that the flown path is G² with it
+    carry0 = (pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop)
+
+    def body(carry, xs):
+        k, force_k = xs
+        p, psi, kappa, x, P, ts, key = carry
         t = k * pb.dt
         tpos, tvel = target_state(pb.target, ts, t)
         truth = jnp.concatenate([tpos, tvel])
@@ -339,24 +488,20 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
         x, P, _, _, _ = kalman_update(xp, Pp, z, Rz, mask=use_tri | use_one)
         err = x - truth
 
-        # plan: extend from the plan's end pose when it runs out during this step
-        pe, psie, kape = jax.vmap(plan_end)(pre, starts)
-        pre_n, st_n, jumps = extend(pe, psie, kape, x)
-        total = jnp.sum(segment_lengths(pre), -1)
-        s_new = s + step_len
-        need = s_new > total
-        old = jax.vmap(flown_pieces)(pre, starts, s, jnp.minimum(s_new, total))
-        rest = jnp.where(need, s_new - total, 0.0)
-        new = jax.vmap(flown_pieces)(pre_n, st_n, jnp.zeros_like(rest), rest)
-        pieces = jnp.concatenate([old[0], new[0]], 1)  # (N, 4, 3, 2)
-        pstarts = jnp.concatenate([old[1], new[1]], 1)
-        pmask = jnp.concatenate([old[2], new[2] & need[:, None]], 1)
-        short = need & (rest > jnp.sum(segment_lengths(pre_n), -1))
-        pre2 = jnp.where(need[:, None, None, None], pre_n, pre)
-        st2 = jnp.where(need[:, None, None], st_n, starts)
-        s2 = jnp.where(need, rest, s_new)
+        # plan from the current pose (receding horizon): choose a candidate,
+        # fly V Δt of it; every flown joint is exactly G² by construction
+        sel = functools.partial(_select, orbit, params, pb, x)
+        pre, starts, chosen, kscreen = jax.vmap(sel)(p, psi, kappa, look, idx, force_k)
+        pieces, pstarts, pmask = jax.vmap(flown_pieces)(
+            pre, starts, jnp.zeros(N, dt_), step_len)
+        p2, psi2, kappa2 = jax.vmap(plan_pose)(pre, starts, step_len)
+        ka0, ka1 = _end_curvatures(pre[:, 0])
+        kb0, _ = _end_curvatures(pre[:, 1])
+        lens = segment_lengths(pre)
+        in_b = step_len > lens[:, 0]
+        jumps = jnp.maximum(jnp.abs(ka0 - kappa), jnp.where(in_b, jnp.abs(kb0 - ka1), 0.0))
 
-        kap = _piece_curvature(pieces, nodes)  # (N, 4, M)
+        kap = _piece_curvature(pieces, nodes)  # (N, 2, M)
         kap_abs = jnp.where(pmask[..., None], jnp.abs(kap), 0.0)
         kmax_flown = jnp.max(kap_abs, (-1, -2))
         kref = pb.max_curvature[:, None, None]
@@ -371,32 +516,38 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, method: str,
         p_two = coverage_probability(soft, 2) if N >= 2 else jnp.zeros((), dt_)
         Lc = jnp.linalg.cholesky(P)
         y = jax.scipy.linalg.solve_triangular(Lc, err, lower=True)
+        n_cand = len(ARC_FRACTIONS) + 2
         out = dict(
             err2=jnp.sum(err[:3] ** 2), nees=jnp.sum(y * y), n_vis=n_vis,
             alive=alive, fix=jnp.where(use_tri, 2, jnp.where(use_one, 1, 0)),
             min_sep=min_sep, max_comm=max_d, kappa_flown=kmax_flown,
-            jump=jnp.max(jnp.abs(jumps), -1) * (need & alive), short=short & alive,
-            extended=need & alive, plan_length=jnp.sum(segment_lengths(pre_n), -1),
+            kappa_screen=kscreen, jump=jumps * alive,
+            short=(jnp.sum(lens, -1) < step_len) & alive,
+            extended=alive, plan_length=jnp.sum(lens, -1),
+            chosen=chosen, rule_used=(chosen == 0) & alive, fallback=(chosen == n_cand - 1) & alive,
             soft_one=p_one, soft_two=p_two, curv_pen=jnp.sum(curv_excess * alive),
             sep_pen=sep_pen, comm_pen=comm_pen, trace_pos=jnp.trace(P[:3, :3]),
+            end_pose=jnp.concatenate([p2, psi2[:, None], kappa2[:, None]], -1),
         )
         if record:
             out.update(truth=truth, mean=x, cov=P, visible=vis, position=c,
                        heading=psi, pieces=pieces, piece_starts=pstarts,
                        piece_mask=pmask & alive[:, None])
-        pf, psif, kapf = jax.vmap(plan_pose)(pre2, st2, s2)  # end of this flight
-        out["end_pose"] = jnp.concatenate([pf, psif[:, None], kapf[:, None]], -1)
-        carry = (pre2, st2, s2, x, P, target_step(pb.target, ts, pb.dt), key)
+        carry = (p2, psi2, kappa2, x, P, target_step(pb.target, ts, pb.dt), key)
         return carry, out
 
     ks = jnp.arange(pb.num_steps, dtype=dt_)
-    _, outs = jax.lax.scan(body, carry0, ks)
+    _, outs = jax.lax.scan(body, carry0, (ks, force))
     return outs
 
 
 def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
-                 method: str = "gradient", record: bool = False):
+                 method: str = "gradient", record: bool = False, force=None):
     """Monte-Carlo episodes: ``jax.vmap`` of the scanned loop over ``keys`` ``(R, 2)``.
+
+    ``force`` ``(R, T, N)`` int: replay recorded candidate choices (``chosen``)
+    where ``>= 0`` (``-1``: choose); with all choices fixed the loop is a smooth
+    function of the parameters (gradient checks against finite differences).
 
     Returns:
         dict of per-step arrays with leading ``(R, T)`` axes (see the module doc);
@@ -406,12 +557,15 @@ def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
     if method not in METHODS:
         raise ValueError(
             f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
-    # "thesis" and "gradient" share one rule (and one compile): only the
-    # parameters differ
-    return _run(problem, params, keys, "orbit" if method == "orbit" else "chase",
-                record)
+    # the three methods share one compile: the rule is data (only the
+    # parameters and the orbit flag differ)
+    if force is None:
+        force = jnp.full((keys.shape[0], problem.num_steps, problem.num_agents), -1)
+    force = jnp.asarray(force, jnp.int32)  # one dtype: one compile
+    return _run(problem, params, keys, jnp.asarray(method == "orbit"), force, record)
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4))
-def _run(problem, params, keys, rule, record):
-    return jax.vmap(lambda k: _episode(problem, params, k, rule, record))(keys)
+@functools.partial(jax.jit, static_argnums=(5,))
+def _run(problem, params, keys, orbit, force, record):
+    return jax.vmap(lambda k, f: _episode(problem, params, k, orbit, f, record))(
+        keys, force)
