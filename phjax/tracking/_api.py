@@ -22,20 +22,23 @@ __all__ = ["PRESETS", "TrackingResult", "preset_params", "save_tracking_result",
            "track_target", "tune_tracking"]
 
 #: Named chasing-parameter presets. ``"thesis"``: the thesis' rule (end pose =
-#: estimate at the UAV's altitude, heading = start heading). ``"tuned"``: the
-#: default of ``method="gradient"``. Honest status: ``tune_tracking`` on
-#: tracking-known lowers its own objective (runs=4, steps=60, 25 Adam steps:
-#: 15.30 -> 1.73, giving lead -0.87 s, look 0.44, heading -0.59, mag 2.17,
-#: floor 7.42, end 3.34; steps=240, 20 steps: 5.02 -> 1.85) but those gains
-#: generalise worse over 120 s on new keys (coverage by two 0.08-0.10 against the
-#: thesis rule's 0.45), so the shipped ``"tuned"`` preset is, for now, the
-#: thesis rule itself; pass ``params=`` from :func:`tune_tracking` to use tuned
-#: gains.
+#: estimate at the UAV's altitude, heading = start heading), flown whenever its
+#: G² extension passes the curvature screen (``rule_bonus`` 1e3), else the
+#: feasible turn primitive that best pursues it. ``"tuned"``: the default of
+#: ``method="gradient"``. Honest status (2026-12-15, tracking-known, 4 runs x
+#: 240 steps, key 11): a grid over the selection's ``vis_weight`` {2, 4, 8} x
+#: ``rule_bonus`` {0, 0.5, 2} x ``lead_time`` {0, 1} x ``look_gain`` {0, 0.5}
+#: and the look-in orbit (``orbit_mix`` 1, ``look_in`` 0.15-0.5, radius 20-30 m)
+#: gave coverage-by-two 0.30-0.43 against the thesis rule's 0.42 and no RMSE
+#: gain (thesis 1.90 m), and ``tune_tracking``'s gradient is not trustworthy
+#: on this loop (it disagrees with finite differences, see the tests), so the
+#: shipped ``"tuned"`` preset is still the thesis rule; pass ``params=`` to use
+#: other gains.
 PRESETS = {
     "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                    mag_floor=3.0, end_length=2.0),
     "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
-                  mag_floor=3.0, end_length=2.0, vis_weight=4.0, rule_bonus=0.5),
+                  mag_floor=3.0, end_length=2.0),
 }
 
 
@@ -379,8 +382,8 @@ def _final_pose(out, problem) -> np.ndarray:
 # ---------------------------------------------------------------------- tuning
 
 _TUNED = ("lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
-          "end_length")
-_LOG = ("mag_gain", "mag_floor", "end_length")
+          "end_length", "orbit_radius", "look_in")
+_LOG = ("mag_gain", "mag_floor", "end_length", "orbit_radius")
 
 
 def _to_raw(params: ChaseParams):

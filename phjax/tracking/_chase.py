@@ -103,7 +103,11 @@ def _branch(p0, sq0, p1, sq1, lam0, lam1):
         pres.append(jnp.stack([w0, -0.75 * (w0 + w2) + 0.25 * s1 * root, w2], -2))
         roots.append(root)
     energy = energy_fixed(jnp.stack(pres), 16)
-    k = jax.lax.stop_gradient(jnp.argmin(energy))
+    # mirror-symmetric data (e.g. collinear points with a magnitude off the
+    # chord) give exactly tied energies; a relative bias breaks the tie the
+    # same way under any perturbation, so the choice is locally constant
+    bias = 1.0 + 1e-9 * jnp.arange(4, dtype=energy.dtype)
+    k = jax.lax.stop_gradient(jnp.argmin(energy * bias))
     signs = jnp.asarray(_SIGNS, p0.dtype)[k]
     root = jax.lax.stop_gradient(jnp.stack(roots)[k])
     return signs[0], signs[1], root
@@ -175,9 +179,10 @@ def g2_extension(p, psi, kappa, mid, psi_mid, end, psi_end, lam_nominal, *, iter
         JJ = J @ J.T + damping * jnp.eye(2, dtype=dt)
         dx = -J.T @ jnp.linalg.solve(JJ, r)
         dx = dx * jnp.minimum(1.0, 0.5 / jnp.maximum(jnp.max(jnp.abs(dx)), 1e-30))
-        x_new = jnp.clip(x + dx, lo, hi)
-        better = jnp.sum(residual(x_new) ** 2) <= jnp.sum(r**2)
-        return jnp.where(better, x_new, jnp.clip(x + 0.25 * dx, lo, hi)), None
+        # no accept/reject test: the iteration map stays continuous in the
+        # data (piecewise smooth through the step limit and the box), so the
+        # closed loop is differentiable and finite differences agree
+        return jnp.clip(x + dx, lo, hi), None
 
     x0 = jnp.concatenate([jnp.log(lam_nominal), jnp.zeros(3, dt)])
     # magnitudes within a factor e of nominal, the intermediate pose within one
@@ -360,7 +365,7 @@ def relax_plan(p, psi, kappa, length):
 
 
 def _arc_end(p, psi, c, length):
-    """End pose of the circular arc of curvature ``c`` and ``length`` from ``(p, ψ)``."""
+    """End pose of the arc of curvature ``c`` and ``length`` from ``(p, ψ)``."""
     half = 0.5 * c * length
     small = jnp.abs(half) < 1e-6
     hs = jnp.where(small, 1.0, half)

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import jax.random as jr
 
 from .._numerics import safe_div, safe_norm
+from ..geometry._curve import control_points_from_preimage
 from ..perception._camera import (
     PinholeCamera,
     _bearing,
@@ -44,7 +45,6 @@ from ..perception._camera import (
 from ..perception._coverage import coverage_probability
 from ..perception._kalman import constant_velocity_model, kalman_predict, kalman_update
 from ..perception._triangulation import _triangulate
-from ..geometry._curve import control_points_from_preimage
 from ._chase import (
     _end_curvatures,
     _eval_w,
@@ -72,7 +72,8 @@ METHODS = ("thesis", "orbit", "gradient")
 @functools.partial(
     jax.tree_util.register_dataclass,
     data_fields=["lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
-                 "end_length", "orbit_radius", "vis_weight", "rule_bonus"],
+                 "end_length", "orbit_radius", "look_in", "orbit_mix", "vis_weight",
+                 "rule_bonus"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +88,11 @@ class ChaseParams:
     magnitudes are ``mag_gain · max(chord, mag_floor / κ_max)``. The thesis'
     rule is ``lead_time = look_gain = heading_gain = 0`` (end pose = estimate at
     the UAV's altitude, heading = start heading). ``orbit_radius`` [m] is the
-    stand-off radius of the ``"orbit"`` method.
+    stand-off radius of the orbit rule (the ``"orbit"`` method, or any method
+    with ``orbit_mix > 0.5``), whose goal headings are turned inwards by
+    ``look_in`` [rad] so that the forward-looking camera keeps the centre ahead
+    (0: the plain guidance field, whose tangent heading puts the target abeam,
+    at the footprint's edge).
 
     Selection among the candidate bank (see :func:`_select`): a candidate's
     score is its pursuit of the rule's intermediate point, plus ``rule_bonus``
@@ -105,18 +110,20 @@ class ChaseParams:
     mag_floor: jax.Array
     end_length: jax.Array
     orbit_radius: jax.Array
+    look_in: jax.Array
+    orbit_mix: jax.Array
     vis_weight: jax.Array
     rule_bonus: jax.Array
 
     @classmethod
     def create(cls, *, lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
-               mag_floor=3.0, end_length=2.0, orbit_radius=30.0, vis_weight=0.0,
-               rule_bonus=1e3, dtype=None):
+               mag_floor=3.0, end_length=2.0, orbit_radius=30.0, look_in=0.0,
+               orbit_mix=0.0, vis_weight=0.0, rule_bonus=1e3, dtype=None):
         dt = jnp.result_type(float) if dtype is None else dtype
         vals = dict(lead_time=lead_time, look_gain=look_gain, heading_gain=heading_gain,
                     mag_gain=mag_gain, mag_floor=mag_floor, end_length=end_length,
-                    orbit_radius=orbit_radius, vis_weight=vis_weight,
-                    rule_bonus=rule_bonus)
+                    orbit_radius=orbit_radius, look_in=look_in, orbit_mix=orbit_mix,
+                    vis_weight=vis_weight, rule_bonus=rule_bonus)
         return cls(**{k: jnp.asarray(v, dt) for k, v in vals.items()})
 
     def to_dict(self) -> dict:
@@ -125,8 +132,8 @@ class ChaseParams:
 
 @functools.partial(
     jax.tree_util.register_dataclass,
-    data_fields=["start", "heading", "start_curvature", "altitude", "speed", "max_curvature",
-                 "max_torsion", "safety_radius", "fail_time", "camera", "tilt",
+    data_fields=["start", "heading", "start_curvature", "altitude", "speed",
+                 "max_curvature", "max_torsion", "safety_radius", "fail_time", "camera", "tilt",
                  "pixel_sigma", "gps_sigma", "dt", "comm_range", "ground_z",
                  "accel_psd", "init_sigma", "init_velocity_sigma", "soft_tau",
                  "target"],
@@ -252,6 +259,8 @@ def _goal(orbit, params, est, p, psi, V, dt, kmax, look):
     floor = params.mag_floor / kmax
     D = params.end_length * V * dt
     om, opsim, oe, opsie = _orbit_goal(params, aim, est[3:5], p, V, 2.0 * D / V)
+    opsim, opsie = opsim + params.look_in, opsie + params.look_in  # CCW field
+    orbit = orbit | (params.orbit_mix > 0.5)
     diff = aim - p
     bearing = safe_atan2(diff[1], diff[0])
     psim = psi + params.heading_gain * _wrap(bearing - psi)
@@ -499,7 +508,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         kb0, _ = _end_curvatures(pre[:, 1])
         lens = segment_lengths(pre)
         in_b = step_len > lens[:, 0]
-        jumps = jnp.maximum(jnp.abs(ka0 - kappa), jnp.where(in_b, jnp.abs(kb0 - ka1), 0.0))
+        jumps = jnp.maximum(jnp.abs(ka0 - kappa),
+                            jnp.where(in_b, jnp.abs(kb0 - ka1), 0.0))
 
         kap = _piece_curvature(pieces, nodes)  # (N, 2, M)
         kap_abs = jnp.where(pmask[..., None], jnp.abs(kap), 0.0)
@@ -524,7 +534,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
             kappa_screen=kscreen, jump=jumps * alive,
             short=(jnp.sum(lens, -1) < step_len) & alive,
             extended=alive, plan_length=jnp.sum(lens, -1),
-            chosen=chosen, rule_used=(chosen == 0) & alive, fallback=(chosen == n_cand - 1) & alive,
+            chosen=chosen, rule_used=(chosen == 0) & alive,
+            fallback=(chosen == n_cand - 1) & alive,
             soft_one=p_one, soft_two=p_two, curv_pen=jnp.sum(curv_excess * alive),
             sep_pen=sep_pen, comm_pen=comm_pen, trace_pos=jnp.trace(P[:3, :3]),
             end_pose=jnp.concatenate([p2, psi2[:, None], kappa2[:, None]], -1),
