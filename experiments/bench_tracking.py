@@ -46,7 +46,8 @@ def main(argv=None) -> int:
     params = preset_params(a.method, cfg, dtype=dt)
     keys = jr.split(jr.PRNGKey(0), a.runs)
     orbit = jnp.asarray(a.method == "orbit")
-    f = jax.jit(lambda p, q, k: _run(p, q, k, orbit, False))
+    force = jnp.full((a.runs, a.steps, problem.num_agents), -1, jnp.int32)  # free
+    f = jax.jit(lambda p, q, k: _run(p, q, k, orbit, force, False))
     t0 = time.perf_counter()
     compiled = f.lower(problem, params, keys).compile()
     compile_s = time.perf_counter() - t0

@@ -390,3 +390,35 @@ def test_ch7_experiment_quick(tmp_path):
     files = mod.plot(res, str(tmp_path))
     assert (tmp_path / "table.md").exists()
     assert all(os.path.exists(f) for f in files)
+
+
+def test_relaxing_fallback_and_arc_primitives_are_exactly_g2_and_bounded():
+    from phjax.geometry import PHQuintic, max_curvature
+    from phjax.geometry._curve import control_points_from_preimage
+    from phjax.tracking._chase import (
+        _end_curvatures,
+        arc_plan,
+        checked_max_curvature,
+        relax_plan,
+    )
+
+    @jax.jit
+    def bank(k0):  # fallback + two turn primitives from one pose, one compile
+        p, psi = jnp.asarray([1.0, -2.0]), jnp.asarray(2.9)  # near the csqrt cut
+        plans = [relax_plan(p, psi, k0, jnp.asarray(15.0))] + [
+            arc_plan(p, psi, k0, jnp.asarray(c), 9.0, 18.0) for c in (-0.05, 0.08)]
+        pre = jnp.stack([q for q, _ in plans])
+        st = jnp.stack([q for _, q in plans])
+        cp = jax.vmap(control_points_from_preimage)(st, pre)
+        return pre, cp, _end_curvatures(pre), jax.vmap(jax.vmap(
+            checked_max_curvature))(pre)
+
+    for k0 in (0.0, 0.1, -0.07):
+        pre, cp, (ka0, ka1), screen = bank(jnp.asarray(k0))
+        np.testing.assert_allclose(ka0[:, 0], k0, atol=1e-12)  # G² at the start
+        np.testing.assert_allclose(ka0[:, 1], ka1[:, 0], atol=1e-12)  # and joint
+        np.testing.assert_allclose(cp[:, 1, 0], cp[:, 0, 5], atol=1e-12)
+        exact = np.asarray(max_curvature(PHQuintic(cp, pre)))  # (3, 2)
+        np.testing.assert_allclose(screen, exact, rtol=1e-6, atol=1e-12)
+        # the fallback never exceeds the curvature it starts with
+        assert exact[0].max() <= abs(k0) + 1e-12

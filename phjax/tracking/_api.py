@@ -240,6 +240,10 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
         "short_plans": int(np.sum(steps["short"])),
         "fix_rate": float(np.mean(steps["fix"] > 0)),
     }
+    if "fallback" in steps:  # candidate bank: how often the rule / fallback flew
+        live = np.maximum(np.sum(steps["alive"]), 1)
+        out["rule_rate"] = float(np.sum(steps["rule_used"]) / live)
+        out["fallback_rate"] = float(np.sum(steps["fallback"]) / live)
     if np.isfinite(fail).any():
         tf = float(np.min(fail))
         before, after = times < tf, times >= tf

@@ -133,10 +133,10 @@ class ChaseParams:
 @functools.partial(
     jax.tree_util.register_dataclass,
     data_fields=["start", "heading", "start_curvature", "altitude", "speed",
-                 "max_curvature", "max_torsion", "safety_radius", "fail_time", "camera", "tilt",
-                 "pixel_sigma", "gps_sigma", "dt", "comm_range", "ground_z",
-                 "accel_psd", "init_sigma", "init_velocity_sigma", "soft_tau",
-                 "target"],
+                 "max_curvature", "max_torsion", "safety_radius", "fail_time",
+                 "camera", "tilt", "pixel_sigma", "gps_sigma", "dt", "comm_range",
+                 "ground_z", "accel_psd", "init_sigma", "init_velocity_sigma",
+                 "soft_tau", "target"],
     meta_fields=["num_steps", "frame", "newton_iters"],
 )
 @dataclasses.dataclass(frozen=True)
