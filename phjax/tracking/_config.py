@@ -229,7 +229,7 @@ def check_start_curvature(scenario: Scenario, value) -> list:
         if not math.isfinite(k):
             raise ValueError(f"`start_curvature[{i}]` ({v.name}) must be finite, "
                              f"got {k!r}")
-        if abs(k) > v.max_curvature:
+        if abs(k) > v.max_curvature * (1.0 + 1e-9):  # a certified leg's rounding
             raise ValueError(f"`start_curvature[{i}]` ({v.name}) must satisfy "
                              f"|kappa| <= max_curvature = {v.max_curvature!r} 1/m, "
                              f"got {float(k)!r}")
