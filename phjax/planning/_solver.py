@@ -37,6 +37,7 @@ from ._costs import (
     sampled_geometry,
     separation_distances,
 )
+from ._homotopy import detour_params
 from ._obstacles import problem_signed_distance
 from ._problem import SwarmProblem
 from ._project import project_equalities
@@ -535,7 +536,10 @@ def _dubins_params(problem, n_seg, k_max: int, restart, cfg: PlanConfig):
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 104729), restart)
     normal = jnp.stack([-jnp.sin(poses[..., 2]), jnp.cos(poses[..., 2])], -1)
     z = jax.random.normal(key, poses.shape[:-1] + (1,), dtype=dtype)
-    off = jnp.where(restart >= 6, 0.1, 0.0) * chord[:, None, None] * z * normal
+    # restarts from 6 get offsets across the path; the others a tiny one that
+    # breaks the symmetry of straight paths (whose length has zero gradient
+    # across them: a straight vehicle could not lengthen to equal arrival)
+    off = jnp.where(restart >= 6, 0.1, 1e-3) * chord[:, None, None] * z * normal
     p = ChainParams(
         log_gains=jnp.stack([lg, lg], -1),
         node_position=poses[..., :2] + off,
@@ -547,19 +551,36 @@ def _dubins_params(problem, n_seg, k_max: int, restart, cfg: PlanConfig):
 
 
 def _stage2_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
-    """Stage-2 initial parameters: chained vehicles of planar swarms start on
-    their Dubins path at even restarts and split the single-segment solution at
-    odd ones; single-segment vehicles (and 3D) always split."""
+    """Stage-2 initial parameters: at even restarts, chained vehicles whose
+    chord conflicts with obstacles start on a detour beside them (side pattern
+    ``restart // 2``, :mod:`._homotopy`: the restarts start in different
+    homotopy classes), the other chained vehicles of planar swarms on their
+    Dubins path; odd restarts (and single-segment vehicles, and the
+    conflict-free chained vehicles in 3D) split the single-segment solution."""
     split = _split_params(curves1, params1, problem, n_seg, k_max, cfg, restart)
-    if problem.start.shape[-1] != 2:
-        return split
-    dub = _dubins_params(problem, n_seg, k_max, restart, cfg)
-    use = (n_seg > 1) & (restart % 2 == 0)
+    even = restart % 2 == 0
 
-    def pick(x, y):
-        return jnp.where(use.reshape(use.shape + (1,) * (x.ndim - 1)), x, y)
+    def pick(use, x, y):
+        return jax.tree_util.tree_map(
+            lambda u, v: jnp.where(use.reshape(use.shape + (1,) * (u.ndim - 1)), u, v),
+            x,
+            y,
+        )
 
-    return jax.tree_util.tree_map(pick, dub, split)
+    out = split
+    if problem.start.shape[-1] == 2:
+        dub = _dubins_params(problem, n_seg, k_max, restart, cfg)
+        out = pick((n_seg > 1) & even, dub, split)
+    det, has = detour_params(
+        problem,
+        n_seg,
+        k_max,
+        restart // 2,
+        n_seg > 1,
+        cfg.seed,
+        enclose_boxes=cfg.enclose_boxes,
+    )
+    return pick(has & even, _normalised(det, problem), out)
 
 
 def _constraints(params, problem, n_seg, cfg: PlanConfig, branch, t_extra=None):
