@@ -551,12 +551,13 @@ def _dubins_params(problem, n_seg, k_max: int, restart, cfg: PlanConfig):
 
 
 def _stage2_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
-    """Stage-2 initial parameters: at even restarts, chained vehicles whose
-    chord conflicts with obstacles start on a detour beside them (side pattern
-    ``restart // 2``, :mod:`._homotopy`: the restarts start in different
-    homotopy classes), the other chained vehicles of planar swarms on their
-    Dubins path; odd restarts (and single-segment vehicles, and the
-    conflict-free chained vehicles in 3D) split the single-segment solution."""
+    """Stage-2 initial parameters: at even restarts from 2, chained vehicles
+    whose chord conflicts with obstacles start on a detour beside them (side
+    pattern ``restart // 2 - 1``, :mod:`._homotopy`: the restarts start in
+    different homotopy classes); at the other even restarts the chained
+    vehicles of planar swarms start on their Dubins path; odd restarts (and
+    single-segment vehicles, and 3D apart from the detours) split the
+    single-segment solution (restart 0 exactly)."""
     split = _split_params(curves1, params1, problem, n_seg, k_max, cfg, restart)
     even = restart % 2 == 0
 
@@ -575,12 +576,12 @@ def _stage2_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
         problem,
         n_seg,
         k_max,
-        restart // 2,
+        restart // 2 - 1,
         n_seg > 1,
         cfg.seed,
         enclose_boxes=cfg.enclose_boxes,
     )
-    return pick(has & even, _normalised(det, problem), out)
+    return pick(has & even & (restart >= 2), _normalised(det, problem), out)
 
 
 def _constraints(params, problem, n_seg, cfg: PlanConfig, branch, t_extra=None):
@@ -747,16 +748,54 @@ def _solve(
     veh = jax.vmap(
         jax.vmap(lambda p, q, k, b: _vehicle_terms(p, q, k, cfg, b), (0, None, None, 0))
     )(params, problems, n_seg, branch)  # 4 x (N, R, A)
-    best = jnp.argmin(_rank_score(*(jnp.sum(x, -1) for x in veh)), axis=1)  # (N,)
-    own = jnp.argmin(_rank_score(*veh), axis=1)  # (N, A)
+    swarm_score = _rank_score(*(jnp.sum(x, -1) for x in veh))  # (N, R)
+    own_score = _rank_score(*veh)  # (N, R, A)
+    best = jnp.argmin(swarm_score, axis=1)  # (N,)
+    own = jnp.argmin(own_score, axis=1)  # (N, A)
     alone = _independent(params, problems, n_seg, branch)
-    pick = jnp.where(alone, own, best[:, None])  # (N, A)
-    rows = jnp.arange(pick.shape[0])[:, None]
-    cols = jnp.arange(pick.shape[1])[None, :]
-    params = jax.tree_util.tree_map(lambda x: x[rows, pick, cols], params)
-    branch = branch[rows, pick, cols]
-    if cfg.refine_outer_steps > 0:
+    rows = jnp.arange(own.shape[0])[:, None]
+    cols = jnp.arange(own.shape[1])[None, :]
+
+    def take(pick):
+        return (
+            jax.tree_util.tree_map(lambda x: x[rows, pick, cols], params),
+            branch[rows, pick, cols],
+        )
+
+    first = take(jnp.where(alone, own, best[:, None]))  # (N, A)
+    if cfg.refine_outer_steps > 0 and cfg.num_restarts > 1:
+        # the constrained solve also refines a second candidate, the best
+        # restart of the other initialisation family (even restarts from 2:
+        # the detours / widened Dubins paths; the rest): the best-ranked
+        # iterate of the penalty stage can sit in a homotopy class with no
+        # feasible point nearby (e.g. squeezed between an obstacle and a
+        # neighbour); the second is kept where the first misses the tolerance
+        # and the second violates less
+        fam = (restarts % 2 == 0) & (restarts >= 2)  # (R,)
+        s2 = jnp.where(fam[None, :] != fam[best][:, None], swarm_score, jnp.inf)
+        o2 = jnp.where(fam[None, :, None] != fam[own][:, None, :], own_score, jnp.inf)
+        second = take(
+            jnp.where(alone, jnp.argmin(o2, axis=1), jnp.argmin(s2, axis=1)[:, None])
+        )
+        both = jax.tree_util.tree_map(
+            lambda x, y: jnp.concatenate([x, y], 0), first, second
+        )
+        q2, k2 = jax.tree_util.tree_map(
+            lambda x: jnp.concatenate([x, x], 0), (problems, n_seg)
+        )
+        out, viol, _ = _refine(both[0], q2, k2, both[1], cfg)
+        n = own.shape[0]
+        viol = jnp.nan_to_num(viol, nan=jnp.inf).reshape(2, n)
+        use2 = (viol[0] > cfg.refine_tolerance) & (viol[1] < viol[0])  # (N,)
+        params, branch = jax.tree_util.tree_map(
+            lambda x: jnp.where(use2.reshape((n,) + (1,) * (x.ndim - 1)), x[n:], x[:n]),
+            (out, both[1]),
+        )
+    elif cfg.refine_outer_steps > 0:
+        params, branch = first
         params, _, _ = _refine(params, problems, n_seg, branch, cfg)
+    else:
+        params, branch = first
     params = _polish_lengths(params, problems, n_seg, branch, cfg)
     if k_max > 1:  # single segments have no joints; the polish equalised lengths
         scale = jax.lax.stop_gradient(jax.vmap(_chord_scale)(problems))  # (N, A)
