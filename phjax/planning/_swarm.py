@@ -662,8 +662,8 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
     """``(nb, A)`` bool: the vehicles to re-plan as chains.
 
     In a swarm that failed certification: the vehicles with a violated bound,
-    clearance or separation (all of them if none is singled out, or if the
-    swarm demands equal arrival). In any planar
+    clearance or separation (all of them if none is singled out, or if a
+    planar swarm demands equal arrival). In any planar
     swarm: the vehicles whose certified length exceeds ``1 + threshold`` times
     their Dubins length (the lower bound for the curvature bound).
     """
@@ -678,9 +678,11 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
         | np.any(c.pair_margin < 0, axis=-1)
     ) & agent
     fail = ~np.asarray(c.feasible)
-    # equal arrival couples every vehicle of a swarm: when one of them needs a
-    # chain (a detour), the others must be able to lengthen as much
-    coupled = np.asarray(prob.equal_length)[:nb] & (agent.sum(-1) > 1)
+    # equal arrival couples every vehicle of a planar swarm: when one of them
+    # needs a chain (a detour), the others must be able to lengthen as much (a
+    # straight planar single segment cannot: its length has no gradient; a
+    # spatial one can, through its free angles)
+    coupled = np.asarray(prob.equal_length)[:nb] & (agent.sum(-1) > 1) & (prob.dim == 2)
     whole = fail & (~off.any(-1) | coupled)
     off = np.where(whole[:, None], agent, off) & fail[:, None]
     if prob.dim == 2 and np.isfinite(threshold):
