@@ -48,7 +48,10 @@ Stage 2 (chains): the vehicles of swarms that fail with single segments, and
 planar vehicles whose certified single segment is longer than
 ``1 + chain_threshold`` times their Dubins length (the lower bound), are re-solved
 with ``max_segments`` segments (intermediate poses initialised along the Dubins
-path or by splitting the single-segment solution); the better certified plan of
+path, beside the obstacles the chord meets on restart-enumerated sides
+(:mod:`._homotopy`), or by splitting the single-segment solution; in a failing
+planar swarm with equal arrival every vehicle is chained); the better certified
+plan of
 the two stages is kept (for swarms certified in both: the shorter). Both stages
 share one compiled solver.
 
