@@ -48,7 +48,10 @@ Stage 2 (chains): the vehicles of swarms that fail with single segments, and
 planar vehicles whose certified single segment is longer than
 ``1 + chain_threshold`` times their Dubins length (the lower bound), are re-solved
 with ``max_segments`` segments (intermediate poses initialised along the Dubins
-path or by splitting the single-segment solution); the better certified plan of
+path, beside the obstacles the chord meets on restart-enumerated sides
+(:mod:`._homotopy`), or by splitting the single-segment solution; in a failing
+planar swarm with equal arrival every vehicle is chained); the better certified
+plan of
 the two stages is kept (for swarms certified in both: the shorter). Both stages
 share one compiled solver.
 
@@ -662,7 +665,8 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
     """``(nb, A)`` bool: the vehicles to re-plan as chains.
 
     In a swarm that failed certification: the vehicles with a violated bound,
-    clearance or separation (all of them if none is singled out). In any planar
+    clearance or separation (all of them if none is singled out, or if a
+    planar swarm demands equal arrival). In any planar
     swarm: the vehicles whose certified length exceeds ``1 + threshold`` times
     their Dubins length (the lower bound for the curvature bound).
     """
@@ -677,7 +681,13 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
         | np.any(c.pair_margin < 0, axis=-1)
     ) & agent
     fail = ~np.asarray(c.feasible)
-    off = np.where((fail & ~off.any(-1))[:, None], agent, off) & fail[:, None]
+    # equal arrival couples every vehicle of a planar swarm: when one of them
+    # needs a chain (a detour), the others must be able to lengthen as much (a
+    # straight planar single segment cannot: its length has no gradient; a
+    # spatial one can, through its free angles)
+    coupled = np.asarray(prob.equal_length)[:nb] & (agent.sum(-1) > 1) & (prob.dim == 2)
+    whole = fail & (~off.any(-1) | coupled)
+    off = np.where(whole[:, None], agent, off) & fail[:, None]
     if prob.dim == 2 and np.isfinite(threshold):
         from ._dubins import dubins_shortest_path
 
