@@ -74,6 +74,7 @@ def mission_report(res) -> dict:
                        for a, b, c in res.phases[i]],
         })
     tr = res.tracking.metrics if res.tracking is not None else None
+    replans = [e for e in res.events if e["kind"] == "replanned"]
     detected = {e["obstacle"] for e in res.events if e["kind"] == "detected"}
     n_pop = len(cert["popup_clearance"])
     targets = {
@@ -92,8 +93,8 @@ def mission_report(res) -> dict:
         "min_separation_m": cert["min_separation"],
         "min_planar_separation_m": cert["min_planar_separation"],
         "popup_clearance_margin_m": cert["popup_clearance"],
-        "replans": len(res.flight.replans),
-        "replans_certified": int(sum(r.feasible for r in res.flight.replans)),
+        "replans": len(replans),
+        "replans_certified": int(sum(bool(e["feasible"]) for e in replans)),
         "tracking": tr,
         "trackers": [sc.vehicles[i].name for i in res.trackers],
     }

@@ -297,7 +297,9 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
     for i, v in enumerate(veh):
         events.append({"time_s": float(cert["arrival_times"][i]), "vehicle": v.name,
                        "kind": "arrived"})
-    stages_ok = bool(plan_ok) and bool(all(r.feasible for r in flight.replans))
+    # the replans that were flown (kept flight events, resumed legs' flight)
+    flown_replans = [e for e in events if e["kind"] == "replanned"]
+    stages_ok = bool(plan_ok) and all(e["feasible"] for e in flown_replans)
     if tracking is not None:
         stages_ok &= bool(tracking.metrics["feasible"])
         stages_ok &= bool(all(r.feasible for r in resume))
