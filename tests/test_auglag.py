@@ -20,14 +20,17 @@ def _circle_h(x):  # min x + y s.t. x² + y² = 2: x* = (-1, -1), ν* = 1/2
     return jnp.stack([x[0] ** 2 + x[1] ** 2 - 2.0])
 
 
+#: the file's tests share `_solve_disc`'s compile: one xdist worker
+pytestmark = pytest.mark.xdist_group("auglag")
+
+_X0 = jnp.asarray([[0.0, 0.0], [3.0, -2.0], [-0.5, 4.0]])
 _solve_disc = jax.jit(
     jax.vmap(lambda x0: minimize_constrained(_disc, x0, inequality=_disc_g))
 )
 
 
 def test_active_inequality_and_multipliers():
-    x0 = jnp.asarray([[0.0, 0.0], [3.0, -2.0], [-0.5, 4.0]])
-    r = _solve_disc(x0)
+    r = _solve_disc(_X0)
     want = np.array([2.0, 1.0]) / np.sqrt(5.0)
     np.testing.assert_allclose(r.x, np.broadcast_to(want, (3, 2)), atol=1e-7)
     np.testing.assert_allclose(r.multipliers[0][:, 0], np.sqrt(5.0) - 1.0, rtol=1e-6)
@@ -36,11 +39,10 @@ def test_active_inequality_and_multipliers():
 
 
 def test_vmap_equals_one_by_one():
-    x0 = jnp.asarray([[0.0, 0.0], [3.0, -2.0]])
-    batch = _solve_disc(x0)
+    batch = _solve_disc(_X0)  # the shape of the test above: no new compile
     one = jax.jit(lambda z: minimize_constrained(_disc, z, inequality=_disc_g))
-    for i in range(2):
-        ri = one(x0[i])
+    for i in range(3):
+        ri = one(_X0[i])
         np.testing.assert_allclose(batch.x[i], ri.x, rtol=1e-9, atol=1e-12)
 
 

@@ -1,8 +1,10 @@
 """``phjax plan``: exit codes 0/1/2, result.json contract, figures, messages.
 
-The planner is compiled once for this file: the feasible and the infeasible
-scenario share every shape (one vehicle, four obstacles, 2D, one segment), so
-the second in-process run reuses the first compilation.
+The planner is compiled once for this file and tests/test_planner.py: the
+feasible and the infeasible scenario share every shape (two vehicles, four
+obstacles, 2D, one segment) and the solver settings with test_planner's
+`planned` swarm, and the run is in its xdist group, so the in-process runs reuse
+that compilation.
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ speed = 10.0
 name = "solo"
 start = { position = [0.0, 0.0], heading_deg = 0.0 }
 goal = { position = [30.0, 10.0], heading_deg = 30.0 }
+[[vehicles]]
+name = "wing"
+start = { position = [0.0, 100.0], heading_deg = 0.0 }
+goal = { position = [30.0, 110.0], heading_deg = 30.0 }
 """ + _FAR + """
 [options]
 max_segments = 1
@@ -46,7 +52,8 @@ max_segments = 1
 
 # Turning radius 200 m, goal 5 m ahead facing back, inside a closed room 1000 m
 # long and 12 m wide: no path with that curvature bound turns around in it, so
-# every plan violates the curvature bound or the clearance from the walls.
+# every plan violates the curvature bound or the clearance from the walls. A
+# second vehicle flies far outside the room (the shapes of FEASIBLE).
 INFEASIBLE = """
 name = "hopeless"
 dimension = 2
@@ -58,6 +65,10 @@ speed = 10.0
 name = "solo"
 start = { position = [0.0, 0.0], heading_deg = 0.0 }
 goal = { position = [5.0, 0.0], heading_deg = 180.0 }
+[[vehicles]]
+name = "wing"
+start = { position = [0.0, 3000.0], heading_deg = 0.0 }
+goal = { position = [100.0, 3000.0], heading_deg = 0.0 }
 [options]
 max_segments = 1
 [[obstacles]]
@@ -145,6 +156,7 @@ def write(tmp_path, name, text):
     return p
 
 
+@pytest.mark.xdist_group("planned")  # tests/test_planner.py's compiled solver
 def test_plan_exit_codes_result_and_figures(tmp_path, capsys):
     out = tmp_path / "ok"
     rc = main([str(write(tmp_path, "tiny.toml", FEASIBLE)), "--out", str(out)])
@@ -162,28 +174,31 @@ def test_plan_exit_codes_result_and_figures(tmp_path, capsys):
         assert margins[key] is None or margins[key] >= -1e-6, key
     for name in ("paths.png", "separation.png", "curvature.png"):
         assert (out / name).stat().st_size > 1000
-    # independent check of the written curve: endpoints, tangents, length, |kappa|
-    (veh,) = data["vehicles"]
+    # independent check of the written curves: endpoints, tangents, length, |kappa|
+    assert [v["name"] for v in data["vehicles"]] == ["solo", "wing"]
     t = np.linspace(0, 1, 20001)
-    length = 0.0
-    kmax = 0.0
-    for k, seg in enumerate(veh["segments"]):
-        p, d1, d2 = bezier(seg["control_points"], t)
-        if k == 0:
-            np.testing.assert_allclose(p[0], [0.0, 0.0], atol=1e-9)
-            np.testing.assert_allclose(d1[0] / np.linalg.norm(d1[0]), [1, 0], atol=1e-9)
-        sp = np.linalg.norm(d1, axis=-1)
-        length += np.sum((sp[1:] + sp[:-1]) / 2 * np.diff(t))
-        kappa = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / sp**3
-        kmax = max(kmax, kappa.max())
-    np.testing.assert_allclose(p[-1], [30.0, 10.0], atol=1e-9)
-    h = math.radians(30.0)
-    np.testing.assert_allclose(
-        d1[-1] / np.linalg.norm(d1[-1]), [math.cos(h), math.sin(h)], atol=1e-9
-    )
-    assert length == pytest.approx(veh["length"], rel=1e-8)
-    assert kmax <= 0.2 + 1e-9
-    assert veh["max_curvature"] == pytest.approx(kmax, rel=1e-4, abs=1e-6)
+    for veh, y0 in zip(data["vehicles"], (0.0, 100.0), strict=True):
+        length = 0.0
+        kmax = 0.0
+        for k, seg in enumerate(veh["segments"]):
+            p, d1, d2 = bezier(seg["control_points"], t)
+            if k == 0:
+                np.testing.assert_allclose(p[0], [0.0, y0], atol=1e-9)
+                np.testing.assert_allclose(
+                    d1[0] / np.linalg.norm(d1[0]), [1, 0], atol=1e-9
+                )
+            sp = np.linalg.norm(d1, axis=-1)
+            length += np.sum((sp[1:] + sp[:-1]) / 2 * np.diff(t))
+            kappa = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / sp**3
+            kmax = max(kmax, kappa.max())
+        np.testing.assert_allclose(p[-1], [30.0, y0 + 10.0], atol=1e-9)
+        h = math.radians(30.0)
+        np.testing.assert_allclose(
+            d1[-1] / np.linalg.norm(d1[-1]), [math.cos(h), math.sin(h)], atol=1e-9
+        )
+        assert length == pytest.approx(veh["length"], rel=1e-8)
+        assert kmax <= 0.2 + 1e-9
+        assert veh["max_curvature"] == pytest.approx(kmax, rel=1e-4, abs=1e-6)
 
     # infeasible: exit 1, the result is still written, a margin is negative
     out2 = tmp_path / "bad"

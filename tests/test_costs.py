@@ -73,6 +73,17 @@ def _straight_chains(prob, k_max, n_seg):
     return jax.vmap(one)(prob.start, prob.goal, n_seg)
 
 
+@jax.jit
+def _straight_positions(prob, n, times):
+    """Positions, separations and lengths of straight 3-segment-capacity chains
+    (jitted: one compile instead of op-by-op dispatch of the chain builder)."""
+    curves = _straight_chains(prob, 3, n)
+    mask = segment_mask(n, 3)
+    pos = positions_at_times(curves, mask, prob.speed, times)
+    dist, req = separation_distances(curves, mask, prob, times)
+    return pos, dist, req, chain_lengths(curves, mask)[1]
+
+
 def test_positions_follow_arc_length_and_wait_at_goal():
     prob = _problem(
         [[0.0, 0.0], [0.0, 3.0]],
@@ -81,21 +92,17 @@ def test_positions_follow_arc_length_and_wait_at_goal():
         [[1.0, 0.0]] * 2,
     )
     n = jnp.array([3, 2])
-    curves = _straight_chains(prob, 3, n)
-    mask = segment_mask(n, 3)
     times = jnp.linspace(0.0, 6.0, 25)
-    pos = positions_at_times(curves, mask, prob.speed, times)
+    pos, dist, req, total = _straight_positions(prob, n, times)
     want0 = np.minimum(2.0 * np.asarray(times), 10.0)
     want1 = np.minimum(2.0 * np.asarray(times), 6.0)
     np.testing.assert_allclose(pos[0, :, 0], want0, atol=1e-10)
     np.testing.assert_allclose(pos[1, :, 0], want1, atol=1e-10)  # waits at goal
     np.testing.assert_allclose(pos[:, :, 1], [[0.0] * 25, [3.0] * 25], atol=1e-10)
-    dist, req = separation_distances(curves, mask, prob, times)
     d01 = np.hypot(want0 - want1, 3.0)
     np.testing.assert_allclose(dist[0, 1], d01, atol=1e-10)
     assert np.isinf(dist[0, 0]).all()
     np.testing.assert_allclose(req, 2.0)
-    _, total = chain_lengths(curves, mask)
     np.testing.assert_allclose(total, [10.0, 6.0], rtol=1e-12)
     r = equal_length_residual(total, prob.speed, prob.agent_mask)
     np.testing.assert_allclose(r, [0.0, -4.0], atol=1e-12)
@@ -116,7 +123,7 @@ def test_position_gradients_finite():
         pos = positions_at_times(c, segment_mask(n, 2), p.speed, jnp.linspace(0, 6, 9))
         return jnp.sum(pos**2)
 
-    g = jax.grad(f)(prob.goal)
+    g = jax.jit(jax.grad(f))(prob.goal)  # one compile, not op-by-op dispatch
     assert np.all(np.isfinite(g)) and np.any(g != 0)
 
 
@@ -149,17 +156,19 @@ def _spatial_curve():
 def test_sampled_curvature_torsion_match_engine():
     t = jnp.linspace(0.0, 1.0, 101)
     c2 = _planar_curve()
+    # the costs jitted (as the planner runs them): one compile, not op-by-op
+    s_curvature, s_torsion, s_geometry = (
+        jax.jit(f) for f in (sampled_curvature, sampled_torsion, sampled_geometry)
+    )
     np.testing.assert_allclose(
-        sampled_curvature(c2, t), np.abs(phjax.curvature(c2, t)), rtol=1e-10
+        s_curvature(c2, t), np.abs(phjax.curvature(c2, t)), rtol=1e-10
     )
     c3 = _spatial_curve()
+    np.testing.assert_allclose(s_curvature(c3, t), phjax.curvature(c3, t), rtol=1e-9)
     np.testing.assert_allclose(
-        sampled_curvature(c3, t), phjax.curvature(c3, t), rtol=1e-9
+        s_torsion(c3, t), phjax.torsion(c3, t), rtol=1e-8, atol=1e-12
     )
-    np.testing.assert_allclose(
-        sampled_torsion(c3, t), phjax.torsion(c3, t), rtol=1e-8, atol=1e-12
-    )
-    pts, kap, tau, dens = sampled_geometry(c3, t)
+    pts, kap, tau, dens = s_geometry(c3, t)
     np.testing.assert_allclose(pts, phjax.evaluate(c3, t), atol=1e-12)
     np.testing.assert_allclose(kap, phjax.curvature(c3, t), rtol=1e-9)
 
@@ -167,9 +176,8 @@ def test_sampled_curvature_torsion_match_engine():
 @pytest.mark.parametrize("which", ["planar", "spatial"])
 def test_fixed_energy_matches_accurate_engine_energy(which):
     c = _planar_curve() if which == "planar" else _spatial_curve()
-    np.testing.assert_allclose(
-        bending_energy_fixed(c, 64), phjax.bending_energy(c), rtol=1e-8
-    )
+    fixed = jax.jit(bending_energy_fixed, static_argnums=1)
+    np.testing.assert_allclose(fixed(c, 64), phjax.bending_energy(c), rtol=1e-8)
 
 
 def test_curvature_excess_zero_iff_bound_holds():
@@ -178,8 +186,9 @@ def test_curvature_excess_zero_iff_bound_holds():
     mask = jnp.ones((1, 1), bool)
     t = jnp.linspace(0.0, 1.0, 2001)
     kmax = float(phjax.max_curvature(c))
-    assert float(curvature_excess(curves, mask, jnp.array([kmax * 1.001]), t)[0]) == 0
-    assert float(curvature_excess(curves, mask, jnp.array([kmax * 0.9]), t)[0]) > 0
+    excess = jax.jit(curvature_excess)  # one compile for both bounds
+    assert float(excess(curves, mask, jnp.array([kmax * 1.001]), t)[0]) == 0
+    assert float(excess(curves, mask, jnp.array([kmax * 0.9]), t)[0]) > 0
 
 
 def test_clearance_of_straight_path_past_a_ball():
@@ -191,8 +200,15 @@ def test_clearance_of_straight_path_past_a_ball():
         obstacles=dict(kind=[0], center=[[5.0, 3.0]], radius=[1.5], mask=[True]),
     )
     n = jnp.array([1])
-    curves = _straight_chains(prob, 1, n)
-    clr = clearance_distances(curves, segment_mask(n, 1), prob, jnp.linspace(0, 1, 101))
+
+    @jax.jit  # one compile, not op-by-op dispatch of the chain builder
+    def clearance(prob, n):
+        curves = _straight_chains(prob, 1, n)
+        return clearance_distances(
+            curves, segment_mask(n, 1), prob, jnp.linspace(0, 1, 101)
+        )
+
+    clr = clearance(prob, n)
     np.testing.assert_allclose(jnp.min(clr), 3.0 - 1.5 - 1.0, atol=1e-12)
 
 
@@ -210,6 +226,13 @@ def _random_chain_params(dim, seed):
     )
 
 
+#: jitted chain builder: one compile per dimension for every segment count
+#: (op-by-op dispatch of the Hermite algebra is far slower than one compile)
+_build_chain = jax.jit(build_chain)
+_CHAIN = pytest.mark.xdist_group("chain_builder")  # its users share one worker
+
+
+@_CHAIN
 @pytest.mark.parametrize("dim", [2, 3])
 def test_chain_is_c1_through_intermediate_poses(dim):
     start, goal = np.zeros(dim), np.full(dim, 20.0)
@@ -217,7 +240,7 @@ def test_chain_is_c1_through_intermediate_poses(dim):
     gdir = np.eye(dim)[1]
     p = _random_chain_params(dim, dim)
     for n in (1, 2, 3):
-        curves, _ = build_chain(
+        curves, _ = _build_chain(
             p,
             jnp.asarray(start),
             jnp.asarray(sdir),
@@ -256,11 +279,12 @@ def _np_curvature_vector(cp, t):
     return np.cross(np.cross(d1, d2), d1) / np.linalg.norm(d1) ** 4
 
 
+@_CHAIN
 @pytest.mark.parametrize("dim", [2, 3])
 def test_end_curvature_vectors_and_joint_jumps_match_oracle(dim):
     start, goal = np.zeros(dim), np.full(dim, 20.0)
     p = _random_chain_params(dim, 10 + dim)
-    curves, _ = build_chain(
+    curves, _ = _build_chain(
         p,
         jnp.asarray(start),
         jnp.asarray(np.eye(dim)[0]),
@@ -311,7 +335,8 @@ def test_projection_makes_chains_curvature_continuous_and_equal_length(dim):
     n_seg = jnp.array([k, 2])
     branch = jnp.zeros((a, k), jnp.int32)
     batch = lambda x: jnp.asarray(x)[None]  # noqa: E731
-    out = project_equalities(
+    # jitted (as in the planner): one compile each, not op-by-op dispatch
+    out = jax.jit(project_equalities, static_argnums=5)(
         jax.tree_util.tree_map(batch, p),
         jax.tree_util.tree_map(batch, prob),
         batch(n_seg),
@@ -321,6 +346,7 @@ def test_projection_makes_chains_curvature_continuous_and_equal_length(dim):
     )
     out = jax.tree_util.tree_map(lambda x: x[0], out)
 
+    @jax.jit
     def chains(q):
         q = ChainParams(
             **{**vars(q), "node_position": start[:, None] + scale * q.node_position}
@@ -336,10 +362,11 @@ def test_projection_makes_chains_curvature_continuous_and_equal_length(dim):
         )[0]
 
     mask = segment_mask(n_seg, k)
-    before = np.abs(joint_curvature_jumps(chains(p), mask)).max()
+    jumps, lens = jax.jit(joint_curvature_jumps), jax.jit(chain_lengths)
+    before = np.abs(jumps(chains(p), mask)).max()
     c = chains(out)
-    after = np.abs(joint_curvature_jumps(c, mask)).max()
-    _, lengths = chain_lengths(c, mask)
+    after = np.abs(jumps(c, mask)).max()
+    _, lengths = lens(c, mask)
     assert before > 1e-3
     assert after < 1e-9 * (1 / 3)
     np.testing.assert_allclose(lengths[0], lengths[1], rtol=1e-10)

@@ -23,7 +23,8 @@ from phjax.planning import (
 )
 from phjax.planning._scenario import ScenarioOptions
 
-#: tests sharing the module's planned swarm run on one xdist worker (one compile)
+#: tests sharing the module's planned swarm run on one xdist worker (one compile;
+#: tests/test_cli_plan.py's `phjax plan` run joins it: the same shapes)
 _PLANNED = pytest.mark.xdist_group("planned")
 _certify = jax.jit(certify)  # one compile per shape for the repeated checks
 CFG = PlanConfig(max_segments=1)  # the default solver settings, single segments
@@ -51,6 +52,15 @@ def _vehicle(name, p0, h0, p1, h1, kmax=1 / 3):
     )
 
 
+#: three boxes far out of the way: two vehicles and four obstacles, the shapes of
+#: tests/test_cli_plan.py's scenarios, so that every planner run of the two
+#: files shares one compiled solver
+FAR = tuple(
+    Obstacle("box", min=(1000.0 + 10 * i, 1000.0), max=(1001.0 + 10 * i, 1001.0))
+    for i in range(3)
+)
+
+
 def _scenario(kmax=1 / 3):
     return Scenario(
         "two-uav",
@@ -59,7 +69,7 @@ def _scenario(kmax=1 / 3):
             _vehicle("A", (0.0, 0.0), 80.0, (2.0, 30.0), 100.0, kmax),
             _vehicle("B", (10.0, 0.0), 95.0, (12.0, 30.0), 80.0, kmax),
         ),
-        (Obstacle("box", min=(20.0, 10.0), max=(24.0, 14.0)),),
+        (Obstacle("box", min=(20.0, 10.0), max=(24.0, 14.0)), *FAR),
         ScenarioOptions(max_segments=1),
     )
 
@@ -239,6 +249,7 @@ def test_plan_is_invariant_to_rigid_motion(planned):
     np.testing.assert_allclose(np.asarray(r2.curves.control_points), cp, atol=1e-5)
 
 
+@_PLANNED  # the shapes and settings of `planned`: no new compile
 def test_infeasible_problem_reports_violations():
     s = _scenario(kmax=0.02)  # turning radius 50 m: cannot fit in the box
     r = plan_swarm(s, config=dataclasses.replace(CFG, time_limit=None))
@@ -335,7 +346,8 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
             _vehicle(f"U{i}", a[:2], a[2], b[:2], b[2])
             for i, (a, b) in enumerate(pairs)
         ),
-        (Obstacle("box", min=(60.0, 80.0), max=(64.0, 84.0)),),  # out of the way
+        # out of the way; four boxes: r1 below reuses `planned`'s compiled solver
+        (Obstacle("box", min=(60.0, 80.0), max=(64.0, 84.0)), *FAR),
         ScenarioOptions(max_segments=3, equal_length=False),
     )
     cfg = dataclasses.replace(CFG, max_segments=3, energy_weight=0.0)
@@ -421,8 +433,9 @@ def test_escalation_retries_and_reports_its_level(planned, monkeypatch, tmp_path
 
     s, r0 = planned
     assert r0.feasible and r0.level == 0
-    # level 0 cripples the solver: three huge Adam steps, no refinement
-    weak = PlanConfig.preset("smoke", num_steps=3, learning_rate=50.0, time_limit=60.0)
+    # level 0 cripples the solver: huge Adam steps (the data of the defaults only,
+    # so the compiled solver of `planned` is reused); it fails certification
+    weak = dataclasses.replace(CFG, learning_rate=50.0, time_limit=60.0)
     ladder = (("crippled", weak, 1), ("the defaults", CFG, 1))
     monkeypatch.setattr(swarm_mod, "_escalation_levels", lambda cfg, k: ladder)
     lines = []

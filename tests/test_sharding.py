@@ -11,6 +11,9 @@ SCRIPT = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     import numpy as np
     from phjax.planning import PlanConfig, Pose, Scenario, Vehicle, plan_problems
+    from phjax.planning import enable_compilation_cache
+
+    enable_compilation_cache()  # the test run's cache ($PHJAX_CACHE_DIR, conftest)
     from phjax.planning._scenario import ScenarioOptions, stack_problems
 
     assert len(jax.devices()) == 2, jax.devices()
