@@ -212,7 +212,7 @@ def test_certification_catches_a_curvature_jump_at_a_joint():
         node_log_magnitude=jnp.zeros(1),
         free_angles=jnp.zeros((2, 2)),
     )
-    curves, _ = build_chain(
+    curves, _ = jax.jit(build_chain)(  # one compile, not op-by-op dispatch
         p,
         prob.start[0],
         prob.start_direction[0],
@@ -401,7 +401,8 @@ def test_float32_certificate_and_solver_gradient_agree_with_float64(planned):
     mask = jnp.asarray(r.segment_mask)
     prob64, cfg64 = s.to_problem(dtype=jnp.float64), CFG.data(jnp.float64)
     screen = jax.jit(_solver._screen_candidates)(prob64, cfg64)
-    params64 = _solver._initial_params(prob64, 1, cfg64, jnp.asarray(0), screen)
+    init = jax.jit(_solver._initial_params, static_argnums=1)  # not op-by-op
+    params64 = init(prob64, 1, cfg64, jnp.asarray(0), screen)
     out = {}
     for dtype in (jnp.float32, jnp.float64):
         prob = s.to_problem(dtype=dtype)
