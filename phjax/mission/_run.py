@@ -249,7 +249,10 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
         tracking = track_target(sub, method=cfg.track_method, runs=1,
                                 start_curvature=kap0)
         times["track"] = time.perf_counter() - t0
-        dur = float(tracking.times[-1] + (tracking.times[1] - tracking.times[0]))
+        from ..tracking._config import parse_tracking
+
+        tcfg = parse_tracking(sub)
+        dur = tcfg.num_steps * tcfg.interval_s  # the loop flies V dt per step
         t_res = th + dur
         for j, i in enumerate(trackers):
             before, _ = chains[i].cut(th)
