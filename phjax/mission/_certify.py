@@ -47,6 +47,11 @@ def _distance(pts, ob):
     return np.where(inside > 0, -inside, out)
 
 
+def _pad(a, n):
+    """``a`` padded to ``n`` rows by repeating its last row."""
+    return np.concatenate([a, np.repeat(a[-1:], n - len(a), 0)])
+
+
 def _padded(paths):
     """All vehicles' segments in one batch padded to a bucket size (one compile
     per bucket); returns ``(curves (B,), owner (S,))`` with ``S`` real segments."""
@@ -58,8 +63,7 @@ def _padded(paths):
     owner = np.concatenate([np.full(p.control_points.shape[0], i)
                             for i, p in enumerate(paths)])
     b = bucket_capacity(cp.shape[0])
-    pad = lambda a: np.concatenate([a, np.repeat(a[-1:], b - len(a), 0)])  # noqa: E731
-    return PHQuintic(jnp.asarray(pad(cp)), jnp.asarray(pad(pre))), owner
+    return PHQuintic(jnp.asarray(_pad(cp, b)), jnp.asarray(_pad(pre, b))), owner
 
 
 @jax.jit
@@ -83,13 +87,11 @@ def _positions(path, seg_len, s):
 
     K = seg_len.shape[0]
     kb, mb = bucket_capacity(K), bucket_capacity(len(s))
-    cp = np.asarray(path.control_points)
-    pre = np.asarray(path.preimage)
-    cp = np.concatenate([cp, np.repeat(cp[-1:], kb - K, 0)])
-    pre = np.concatenate([pre, np.repeat(pre[-1:], kb - K, 0)])
+    cp = _pad(np.asarray(path.control_points), kb)
+    pre = _pad(np.asarray(path.preimage), kb)
     cum = np.concatenate([[0.0], np.cumsum(seg_len)])
     cum = np.concatenate([cum[:-1], np.full(kb - K, cum[-1])])
-    sp = np.concatenate([s, np.full(mb - len(s), s[-1])])
+    sp = _pad(np.asarray(s, float), mb)
     out = _chain_points(jnp.asarray(cp), jnp.asarray(pre), jnp.asarray(cum), K,
                         jnp.asarray(sp))
     return np.asarray(out)[: len(s)]

@@ -74,7 +74,7 @@ def _draw_map(ax, res, *, detected=None):
                                       ob.max[1] - ob.min[1], **kw))
 
 
-def plot_mission(res, ax=None):
+def plot_mission(res, ax=None, *, tracks=None):
     """The map with the offline plans, the flown paths by phase and the events."""
     import matplotlib.pyplot as plt
 
@@ -90,8 +90,8 @@ def plot_mission(res, ax=None):
             m = np.asarray(plan.segment_mask[j])
             q = pts[j][m].reshape(-1, 2)
             ax.plot(q[:, 0], q[:, 1], color="0.55", lw=0.7)
-    for i, (v, (t, q)) in enumerate(zip(res.scenario.vehicles, _tracks(res),
-                                        strict=True)):
+    for i, (v, (t, q)) in enumerate(zip(res.scenario.vehicles,
+                                        tracks or _tracks(res), strict=True)):
         c = _COLOURS[i % len(_COLOURS)]
         for label, a, b in res.phases[i]:
             sel = (t >= a - 1e-9) & (t <= b + 1e-9)
@@ -143,13 +143,13 @@ def plot_curvature(res, ax=None):
     return ax
 
 
-def plot_separation(res, ax=None):
+def plot_separation(res, ax=None, *, tracks=None):
     """3D distance of every pair of vehicles in flight against time."""
     import matplotlib.pyplot as plt
 
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 3))
-    tr = _tracks(res)
+    tr = tracks or _tracks(res)
     veh = res.scenario.vehicles
     alt = res.config.altitudes
     for i in range(len(veh)):
@@ -179,8 +179,10 @@ def save_figures(res, out) -> list[str]:
     import matplotlib.pyplot as plt
 
     paths = []
-    for name, fn in (("mission.png", plot_mission), ("curvature.png", plot_curvature),
-                     ("separation.png", plot_separation)):
+    tr = _tracks(res)  # sampled once for the map and the separation plot
+    for name, fn in (("mission.png", lambda r: plot_mission(r, tracks=tr)),
+                     ("curvature.png", plot_curvature),
+                     ("separation.png", lambda r: plot_separation(r, tracks=tr))):
         ax = fn(res)
         paths.append(save_figure(ax.figure, os.path.join(out, name), dpi=130,
                                  bbox_inches="tight"))

@@ -368,19 +368,18 @@ def _plan(scenario, groups, plan_config, progress):
 
 def _initial(plans, groups, n):
     """The bands' plans as one ``(curves (n, K), segment_mask (n, K))``."""
+    from .. import PHQuintic
+    from ._certify import _pad
+
     K = max(int(p.segment_mask.shape[1]) for p in plans)
     cp, pre, mask = [None] * n, [None] * n, [None] * n
     for p, g in zip(plans, groups, strict=True):
         c = np.asarray(p.curves.control_points)
         w = np.asarray(p.curves.preimage)
         m = np.asarray(p.segment_mask)
-        pad = K - m.shape[1]
         for j, i in enumerate(g):
-            cp[i] = np.concatenate([c[j], np.repeat(c[j][-1:], pad, 0)])
-            pre[i] = np.concatenate([w[j], np.repeat(w[j][-1:], pad, 0)])
-            mask[i] = np.concatenate([m[j], np.zeros(pad, bool)])
-    from .. import PHQuintic
-
+            cp[i], pre[i] = _pad(c[j], K), _pad(w[j], K)
+            mask[i] = np.concatenate([m[j], np.zeros(K - m.shape[1], bool)])
     return PHQuintic(jnp.asarray(np.stack(cp)), jnp.asarray(np.stack(pre))), np.stack(
         mask)
 
