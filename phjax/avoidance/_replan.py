@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _aot
 from .._numerics import safe_norm
 from ._kernels import (
     MARGIN_NAMES,
@@ -100,7 +101,8 @@ class ReplanResult:
         }
 
 
-_replan_jit = jax.jit(replan_kernel, static_argnames=("method",))
+# through the traced-program cache when the CLI turned it on
+_replan_jit = _aot.jit(replan_kernel, static_argnums=2)
 
 
 @functools.lru_cache(maxsize=64)
@@ -569,7 +571,7 @@ def _vmapped_kernel(case, cfg, method):
     return jax.vmap(lambda c: replan_kernel(c, cfg, method))(case)
 
 
-_replan_batch_jit = jax.jit(_vmapped_kernel, static_argnames=("method",))
+_replan_batch_jit = _aot.jit(_vmapped_kernel, static_argnums=2)
 
 
 def _scatter(a, b, idx):

@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .. import _aot
 
 __all__ = ["JOIN_TOL", "certify_mission"]
 
@@ -66,7 +67,7 @@ def _padded(paths):
     return PHQuintic(jnp.asarray(_pad(cp, b)), jnp.asarray(_pad(pre, b))), owner
 
 
-@jax.jit
+@_aot.jit
 def _chain_points(cp, pre, cum, n_real, s):
     """Points at chain arc lengths ``s`` ``(M,)`` of a padded chain ``(K, 6, d)``."""
     from ..geometry._curve import PHQuintic, _param_jit

@@ -48,7 +48,20 @@ def _target_track(res):
     return t, res.tracking.truth[0, :, :2]
 
 
+def _popup_patch(ob, seen):
+    import matplotlib.patches as mp
+
+    kw = dict(fill=seen, alpha=0.45 if seen else 0.9, color="tab:red",
+              ls="-" if seen else "--", lw=1.0)
+    if ob.is_ball:
+        return mp.Circle(ob.center[:2], ob.radius, **kw)
+    return mp.Rectangle(ob.min[:2], ob.max[0] - ob.min[0], ob.max[1] - ob.min[1],
+                        **kw)
+
+
 def _draw_map(ax, res, *, detected=None):
+    """Known obstacles and pop-ups (filled once in ``detected``, all when
+    ``None``); returns the pop-ups' obstacles."""
     import matplotlib.patches as mp
 
     from ..avoidance._simulate import parse_popups
@@ -63,15 +76,8 @@ def _draw_map(ax, res, *, detected=None):
     pops = parse_popups(res.scenario.sections.get("popups"), 2,
                         source=res.scenario.name)
     for k, p in enumerate(pops):
-        ob = p.obstacle
-        seen = detected is None or k in detected
-        kw = dict(fill=seen, alpha=0.45 if seen else 0.9, color="tab:red",
-                  ls="-" if seen else "--", lw=1.0)
-        if ob.is_ball:
-            ax.add_patch(mp.Circle(ob.center[:2], ob.radius, **kw))
-        else:
-            ax.add_patch(mp.Rectangle(ob.min[:2], ob.max[0] - ob.min[0],
-                                      ob.max[1] - ob.min[1], **kw))
+        ax.add_patch(_popup_patch(p.obstacle, detected is None or k in detected))
+    return [p.obstacle for p in pops]
 
 
 def plot_mission(res, ax=None, *, tracks=None):
@@ -205,47 +211,68 @@ def save_figures(res, out) -> list[str]:
 
 def save_animation(res, out, *, frames: int = 72, fps: int = 12) -> str:
     """Write ``out/mission.gif``: the swarm flying, the target moving, pop-ups
-    filled once detected. Atomic (temporary file, then rename)."""
+    filled once detected. Atomic (temporary file, then rename).
+
+    The map, axes and ticks are rendered once; each frame restores that
+    background and draws only the moving artists (blitting), then Pillow
+    (a matplotlib dependency) writes the frames."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from PIL import Image
 
     tr = _tracks(res)
     t_end = max(t[-1] for t, _ in tr)
     ts = np.linspace(0.0, t_end, frames)
     tgt_t, tgt = _target_track(res)
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=70)
     allp = np.concatenate([q for _, q in tr])
     if tgt is not None:
         allp = np.concatenate([allp, tgt])
     lo, hi = allp.min(0) - 15, allp.max(0) + 15
     det = sorted((e["time_s"], e["obstacle"]) for e in res.events
                  if e["kind"] == "detected")
-
-    def draw(k):
-        ax.clear()
-        now = ts[k]
-        _draw_map(ax, res, detected={o for t, o in det if t <= now})
-        for i, (t, q) in enumerate(tr):
-            c = _COLOURS[i % len(_COLOURS)]
+    pops = _draw_map(ax, res, detected=set())
+    found = [ax.add_patch(_popup_patch(ob, True)) for ob in pops]
+    colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(tr))]
+    flown = [ax.plot([], [], color=c, lw=1.2)[0] for c in colours]
+    heads = [ax.plot([], [], "o", color=c, ms=5)[0] for c in colours]
+    tgt_line = ax.plot([], [], color="k", lw=0.8)[0]
+    tgt_head = ax.plot([], [], "k^", ms=6)[0]
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    title = ax.set_title(" ", fontsize=9)
+    moving = [*found, *flown, *heads, tgt_line, tgt_head, title]
+    for artist in moving:
+        artist.set_animated(True)
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for now in ts:
+        seen = {o for t, o in det if t <= now}
+        for k, patch in enumerate(found):
+            patch.set_visible(k in seen)
+        for (t, q), line, head in zip(tr, flown, heads, strict=True):
             sel = t <= now
-            ax.plot(q[sel, 0], q[sel, 1], color=c, lw=1.2)
+            line.set_data(q[sel, 0], q[sel, 1])
             j = min(int(np.searchsorted(t, now)), len(t) - 1)
-            ax.plot(*q[j], "o", color=c, ms=5)
+            head.set_data([q[j, 0]], [q[j, 1]])
         if tgt is not None and now >= tgt_t[0]:
             j = min(int(np.searchsorted(tgt_t, now)), len(tgt_t) - 1)
-            ax.plot(tgt[: j + 1, 0], tgt[: j + 1, 1], color="k", lw=0.8)
-            ax.plot(*tgt[j], "k^", ms=6)
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
-        ax.set_title(f"{res.scenario.name}  t = {now:5.1f} s", fontsize=9)
-
-    anim = FuncAnimation(fig, draw, frames=frames)
+            tgt_line.set_data(tgt[: j + 1, 0], tgt[: j + 1, 1])
+            tgt_head.set_data([tgt[j, 0]], [tgt[j, 1]])
+        title.set_text(f"{res.scenario.name}  t = {now:5.1f} s")
+        fig.canvas.restore_region(background)
+        for artist in moving:
+            if artist.get_visible():
+                ax.draw_artist(artist)
+        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        images.append(Image.fromarray(np.ascontiguousarray(rgb)))
+    plt.close(fig)
     path = os.path.join(out, "mission.gif")
     with atomic_path(path) as tmp:
-        anim.save(tmp, writer=PillowWriter(fps=fps), dpi=70)
-    plt.close(fig)
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                       duration=int(1000 / fps), loop=0)
     return path

@@ -34,7 +34,9 @@ def default_cache_dir() -> str | None:
 
 
 def enable_compilation_cache(path: str | None = None) -> str | None:
-    """Turn on JAX's persistent compilation cache (a global JAX setting).
+    """Turn on JAX's persistent compilation cache (a global JAX setting), and
+    phjax's cache of traced programs beside it (``traced/``: a second process
+    then skips tracing the solvers too).
 
     Args:
         path: the cache folder (default :func:`default_cache_dir`).
@@ -57,6 +59,9 @@ def enable_compilation_cache(path: str | None = None) -> str | None:
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    from .. import _aot
+
+    _aot.enable(os.path.join(path, "traced"))
     return path
 
 

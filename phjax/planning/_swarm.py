@@ -75,6 +75,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._aot import compile_cached
 from ._certify import MARGIN_NAMES, Certificate
 from ._compile import bucket_capacity
 from ._config import PlanConfig
@@ -114,7 +115,7 @@ def _compiled(name, fn_factory, args, on_compile=None):
     if on_compile is not None:
         on_compile()
     t0 = time.perf_counter()
-    exe = fn_factory().lower(*args).compile()
+    exe = compile_cached(name, fn_factory(), args)
     dt = time.perf_counter() - t0
     if len(_COMPILED) > 32:
         _COMPILED.clear()
@@ -793,10 +794,18 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         if todo.size == 0 or out["timing"]["solve"] >= limit:
             break
         say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
+        # a small batch is padded back to level 0's size (repeating a failing
+        # swarm): the level then reuses level 0's compiled solver and
+        # certificate wherever its settings are data (level 1), where a new
+        # batch size would trace and compile them again; larger batches go to
+        # a capacity bucket
+        size = nb if nb <= 8 else min(nb, bucket_capacity(todo.size))
+        rows = np.concatenate([todo, np.full(size - todo.size, todo[0])])
         sub = jax.tree_util.tree_map(
-            lambda x, rows=todo: jnp.asarray(np.asarray(x)[rows]), prob
+            lambda x, rows=rows: jnp.asarray(np.asarray(x)[rows]), prob
         )
         new = _plan_arrays(sub, method, cfg_i, k_i, progress=progress)
+        new = _first_rows(new, todo.size)
         say(_progress_line(new, t0))
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
         out, new = _padded_segments(out, k), _padded_segments(new, k)
@@ -814,6 +823,17 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         for key in out["timing"]:
             out["timing"][key] += new["timing"][key]
     return dict(out, level=level, levels=[lv[0] for lv in levels])
+
+
+def _first_rows(out: dict, n: int) -> dict:
+    """``_plan_arrays``' result for its first ``n`` swarms."""
+    cut = lambda x: x[:n]  # noqa: E731
+    return dict(
+        out,
+        curves=jax.tree_util.tree_map(cut, out["curves"]),
+        segment_mask=out["segment_mask"][:n],
+        certificate=jax.tree_util.tree_map(cut, out["certificate"]),
+    )
 
 
 def _progress_line(out: dict, t0: float) -> str:

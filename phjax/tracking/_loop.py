@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import jax.random as jr
 
+from .. import _aot
 from .._numerics import safe_div, safe_norm
 from ..geometry._curve import control_points_from_preimage
 from ..perception._camera import (
@@ -576,7 +577,7 @@ def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
     return _run(problem, params, keys, jnp.asarray(method == "orbit"), force, record)
 
 
-@functools.partial(jax.jit, static_argnums=(5,))
+@functools.partial(_aot.jit, static_argnums=(5,))
 def _run(problem, params, keys, orbit, force, record):
     return jax.vmap(lambda k, f: _episode(problem, params, k, orbit, f, record))(
         keys, force)
