@@ -208,6 +208,35 @@ def test_atomic_outputs_get_the_umask_mode(tmp_path):
     assert os.stat(p).st_mode & 0o777 == 0o644
 
 
+def test_failures_name_each_failing_stage():
+    """An infeasible mission says why: the band, replan, tracking, resumed leg
+    or flown-path margin that failed (nothing when all hold)."""
+    from types import SimpleNamespace as NS
+
+    from phjax.mission._run import _failures
+
+    veh = [NS(name=n) for n in ("A", "B", "C")]
+    good = NS(feasible=True, violations=(), reason="")
+    bad_plan = NS(feasible=False, violations=("clearance: B margin -0.006",))
+    tracking = NS(metrics={"feasible": True})
+    cert = {"margins": {"curvature": 0.01, "clearance": 0.2}}
+    assert _failures([good, good], [[0, 1], [2]], veh, [], tracking, (1, 2),
+                     [good, good], cert) == ()
+    out = _failures(
+        [good, bad_plan], [[0], [1, 2]], veh,
+        [{"vehicle": "A", "time_s": 3.0, "feasible": False, "reason": "boxed in"}],
+        NS(metrics={"feasible": False}), (1, 2),
+        [good, NS(feasible=False, reason="clearance")],
+        {"margins": {"curvature": 0.01, "clearance": -0.03}})
+    assert out == (
+        "offline plan of band 1 (B, C) not certified: clearance: B margin -0.006",
+        "replan of A at 3.0 s not certified: boxed in",
+        "tracking paths not certified",
+        "resumed leg of C not certified: clearance",
+        "flown paths: clearance margin -0.03 < 0",
+    )
+
+
 @pytest.mark.skipif(not __import__("os").environ.get("PHJAX_SLOW_TESTS"),
                     reason="end-to-end mission (~4 min of compiles on 2 cores): "
                     "set PHJAX_SLOW_TESTS=1")
@@ -219,6 +248,7 @@ def test_cli_mission_end_to_end(tmp_path):
     rc = main(["mission", "--out", str(tmp_path)])
     rep = json.loads((tmp_path / "report.json").read_text())
     assert rc == (0 if rep["feasible"] else 1)
+    assert rep["feasible"] == (rep["failures"] == [])
     for name in ("report.md", "mission.png", "curvature.png", "separation.png",
                  "tracking.png", "mission.gif"):
         assert (tmp_path / name).stat().st_size > 0

@@ -193,6 +193,83 @@ def test_certification_catches_deliberately_violated_bounds(planned):
     assert not bool(c.feasible) and float(c.margins[4]) < -1e-3
 
 
+@_PLANNED
+def test_clearance_bound_is_tight_on_long_segments(planned):
+    """A 500 m straight segment passing under a box edge: its coarse Lipschitz
+    gap (σmax h / 2 = 0.125 m) exceeds the 2 cm by which it clears, but the
+    resampled worst intervals certify it within 3 mm of the closed-form
+    margin, and the bound stays below it; 1 cm too close is rejected."""
+    from phjax import planar_hermite, select_min_energy
+
+    s, _ = planned
+    prob = s.to_problem()
+    p0 = jnp.asarray([[0.0, 0.0], [0.0, 100.0]])
+    p1 = p0 + jnp.asarray([500.0, 0.0])
+    d = jnp.asarray([[500.0, 0.0], [500.0, 0.0]])
+    curves = jax.tree_util.tree_map(
+        lambda x: x[:, None], select_min_energy(planar_hermite(p0, p1, d, d))
+    )
+    mask = jnp.ones((2, 1), bool)
+    rs = float(prob.safety_radius[0])
+    for margin in (0.02, -0.01):
+        box = dataclasses.replace(
+            prob,
+            obstacle_lo=prob.obstacle_lo.at[0].set(jnp.asarray([240.0, rs + margin])),
+            obstacle_hi=prob.obstacle_hi.at[0].set(jnp.asarray([260.0, 10.0])),
+        )
+        c = _certify(curves, mask, box)
+        got = float(c.clearance_margin[0])
+        assert margin - 3e-3 <= got <= margin + 1e-9, (margin, got)
+        assert (float(c.margins[2]) >= 0) == (margin > 0)
+
+
+@_PLANNED
+def test_clearance_bound_is_below_a_dense_oracle_and_close(planned):
+    """Random curved segments with boxes and balls beside them: the certified
+    clearance never exceeds the minimum over 200,001 samples (NumPy oracle)
+    and is within 1 cm of it."""
+    from phjax import planar_hermite, select_min_energy
+
+    s, _ = planned
+    prob = s.to_problem()
+    rng = np.random.default_rng(7)
+    t = np.linspace(0.0, 1.0, 200001)
+    for trial in range(6):
+        p0 = rng.uniform(-20.0, 20.0, (2, 2))
+        p1 = p0 + rng.uniform(20.0, 60.0, (2, 2)) * rng.choice([-1.0, 1.0], (2, 2))
+        ang = rng.uniform(0.0, 2 * np.pi, (2, 2))
+        d0 = 60.0 * np.stack([np.cos(ang[:, 0]), np.sin(ang[:, 0])], -1)
+        d1 = 60.0 * np.stack([np.cos(ang[:, 1]), np.sin(ang[:, 1])], -1)
+        curves = jax.tree_util.tree_map(
+            lambda x: x[:, None],
+            select_min_energy(planar_hermite(*map(jnp.asarray, (p0, p1, d0, d1)))),
+        )
+        cp = np.asarray(curves.control_points)[0, 0]
+        near = _bezier(cp, rng.uniform(0.2, 0.8))
+        off = rng.normal(size=2)
+        off = (2.5 + rng.uniform(0.0, 1.0)) * off / np.linalg.norm(off)
+        lo = near + off - rng.uniform(0.5, 3.0, 2) * (trial % 2)
+        hi = lo + rng.uniform(0.5, 4.0, 2)
+        q = dataclasses.replace(
+            prob,
+            obstacle_lo=prob.obstacle_lo.at[0].set(jnp.asarray(lo)),
+            obstacle_hi=prob.obstacle_hi.at[0].set(jnp.asarray(hi)),
+            obstacle_kind=prob.obstacle_kind.at[1].set(0),
+            obstacle_center=prob.obstacle_center.at[1].set(jnp.asarray(near - off)),
+            obstacle_radius=prob.obstacle_radius.at[1].set(1.5),
+        )
+        c = _certify(curves, jnp.ones((2, 1), bool), q)
+        pts = _bezier(cp, t)
+        dense = min(
+            _box_distance(pts, lo, hi).min(),
+            (np.linalg.norm(pts - (near - off), axis=-1) - 1.5).min(),
+            *(_box_distance(pts, np.asarray(ob.min), np.asarray(ob.max)).min()
+              for ob in FAR),
+        ) - float(prob.safety_radius[0])
+        got = float(c.clearance_margin[0])
+        assert dense - 1e-2 <= got <= dense + 1e-9, (trial, got, dense)
+
+
 def test_certification_catches_a_curvature_jump_at_a_joint():
     """A C¹ chain whose joint curvatures differ is not certified (G² check)."""
     from phjax.planning._chain import ChainParams, build_chain

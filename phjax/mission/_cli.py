@@ -69,6 +69,7 @@ def _summary(rep: dict, out: str) -> str:
     lines = [f"{rep['scenario']}: {'FEASIBLE' if rep['feasible'] else 'INFEASIBLE'} "
              "(every constraint certified on the flown paths)" if rep["feasible"]
              else f"{rep['scenario']}: INFEASIBLE"]
+    lines += [f"  not certified: {f}" for f in rep.get("failures", [])]
     lines.append("  margins: " + ", ".join(
         f"{k} {'-' if v is None else format(v, '.4g')}" for k, v in m.items()))
     tg = rep["targets"]

@@ -101,7 +101,8 @@ def mission_report(res) -> dict:
     cfg = res.config
     return _clean({
         "scenario": sc.name, "dimension": 3, "feasible": res.feasible,
-        "margins": cert["margins"], "targets": targets, "metrics": metrics,
+        "failures": list(res.failures), "margins": cert["margins"],
+        "targets": targets, "metrics": metrics,
         "vehicles": vehicles, "events": list(res.events),
         "stages_s": res.stage_times,
         "plan": [{k: v for k, v in p.to_dict().items() if k != "vehicles"}
@@ -121,6 +122,9 @@ def report_markdown(rep: dict) -> str:
     """A human summary of a ``report.json`` structure."""
     ok = "FEASIBLE: every constraint certified" if rep["feasible"] else "INFEASIBLE"
     lines = [f"# Mission `{rep['scenario']}`: {ok}", ""]
+    if rep.get("failures"):
+        lines += ["## Why it is not feasible", ""]
+        lines += [f"- {f}" for f in rep["failures"]] + [""]
     lines += ["## Margins (≥ 0: certified)", "", "| constraint | margin |",
               "|---|---|"]
     lines += [f"| {k} | {_fmt(v, '.4g')} |" for k, v in rep["margins"].items()]

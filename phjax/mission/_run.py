@@ -61,6 +61,8 @@ class MissionResult:
         feasible: every constraint certified on the flown paths and every stage
             feasible.
         stage_times: wall time of each stage [s].
+        failures: why ``feasible`` is False, one line per failing stage or
+            margin (empty when feasible).
     """
 
     scenario: Scenario
@@ -78,6 +80,7 @@ class MissionResult:
     certificate: dict
     feasible: bool
     stage_times: dict
+    failures: tuple = ()
 
 
 def _stack(segs):
@@ -307,13 +310,38 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
         stages_ok &= bool(tracking.metrics["feasible"])
         stages_ok &= bool(all(r.feasible for r in resume))
     feasible = bool(cert["feasible"] and stages_ok)
+    failures = _failures(plans, groups, veh, flown_replans, tracking, trackers,
+                         resume, cert)
     return MissionResult(
         scenario=scenario, config=cfg, plans=tuple(plans), groups=groups,
         flight=flight, tracking=tracking,
         trackers=trackers, resume=tuple(resume), resume_flight=resume_flight,
         paths=paths, phases=tuple(tuple(p) for p in phases),
         events=tuple(sorted(events, key=lambda e: e["time_s"])), certificate=cert,
-        feasible=feasible, stage_times=times)
+        feasible=feasible, stage_times=times, failures=failures)
+
+
+def _failures(plans, groups, veh, replans, tracking, trackers, resume, cert):
+    """Why the mission is not feasible: one line per failing stage or margin."""
+    out = []
+    for k, (p, g) in enumerate(zip(plans, groups, strict=True)):
+        if not p.feasible:
+            names = ", ".join(veh[i].name for i in g)
+            out.append(f"offline plan of band {k} ({names}) not certified: "
+                       + "; ".join(p.violations))
+    for e in replans:
+        if not e["feasible"]:
+            out.append(f"replan of {e['vehicle']} at {e['time_s']:.1f} s not "
+                       f"certified: {e.get('reason') or 'see its margins'}")
+    if tracking is not None and not tracking.metrics["feasible"]:
+        out.append("tracking paths not certified")
+    for j, r in zip(trackers, resume, strict=False):
+        if not r.feasible:
+            out.append(f"resumed leg of {veh[j].name} not certified: {r.reason}")
+    for name, m in cert["margins"].items():
+        if m is not None and m < 0:
+            out.append(f"flown paths: {name} margin {m:.4g} < 0")
+    return tuple(out)
 
 
 def _kept(flight, scenario, keep):
