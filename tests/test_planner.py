@@ -263,11 +263,54 @@ def test_clearance_bound_is_below_a_dense_oracle_and_close(planned):
         dense = min(
             _box_distance(pts, lo, hi).min(),
             (np.linalg.norm(pts - (near - off), axis=-1) - 1.5).min(),
-            *(_box_distance(pts, np.asarray(ob.min), np.asarray(ob.max)).min()
-              for ob in FAR),
+            *(
+                _box_distance(pts, np.asarray(ob.min), np.asarray(ob.max)).min()
+                for ob in FAR
+            ),
         ) - float(prob.safety_radius[0])
         got = float(c.clearance_margin[0])
         assert dense - 1e-2 <= got <= dense + 1e-9, (trial, got, dense)
+
+
+@_PLANNED
+def test_separation_bound_is_below_a_dense_oracle_and_close(planned):
+    """Two vehicles converging at different speeds: the certified pair bound
+    never exceeds the closest approach over a dense NumPy time grid and is
+    within 1 mm of it (the Lipschitz gap alone, (V_i + V_j) h / 2, is
+    several centimetres here)."""
+    from phjax import planar_hermite, select_min_energy
+
+    s, _ = planned
+    prob = s.to_problem()
+    p0 = jnp.asarray([[0.0, 0.0], [40.0, -5.0]])
+    p1 = jnp.asarray([[60.0, 10.0], [10.0, 30.0]])
+    d0 = jnp.asarray([[70.0, 0.0], [-40.0, 40.0]])
+    d1 = jnp.asarray([[60.0, 30.0], [-50.0, 10.0]])
+    curves = jax.tree_util.tree_map(
+        lambda x: x[:, None], select_min_energy(planar_hermite(p0, p1, d0, d1))
+    )
+    q = dataclasses.replace(prob, speed=jnp.asarray([15.0, 11.0]))
+    c = _certify(curves, jnp.ones((2, 1), bool), q)
+    cps = np.asarray(curves.control_points)[:, 0]
+    t = np.linspace(0.0, 1.0, 400001)
+    tracks = []
+    for cp in cps:
+        pts = _bezier(cp, t)
+        sp = np.linalg.norm(_bezier(cp, t, 1), axis=-1)
+        arc = np.concatenate([[0.0], np.cumsum(0.5 * (sp[1:] + sp[:-1]) / 400000)])
+        tracks.append((arc, pts))
+    times = np.linspace(
+        0.0, max(a[-1] / v for (a, _), v in zip(tracks, (15, 11), strict=True)), 200001
+    )
+    pos = [
+        np.stack(
+            [np.interp(np.clip(v * times, 0, a[-1]), a, p[:, j]) for j in (0, 1)], -1
+        )
+        for (a, p), v in zip(tracks, (15.0, 11.0), strict=True)
+    ]
+    dense = np.linalg.norm(pos[0] - pos[1], axis=-1).min()
+    got = float(c.pair_margin[0, 1]) + 2 * float(prob.safety_radius[0])
+    assert dense - 1e-3 <= got <= dense + 1e-6, (got, dense)
 
 
 def test_certification_catches_a_curvature_jump_at_a_joint():

@@ -18,8 +18,11 @@ What is certified, per active vehicle ``i`` and segment ``k``:
   certified lower bound. Margin = bound minus ``Rs_i``.
 * **separation**: positions at shared times (exact arc-length inversion; a vehicle
   that has arrived stays at its goal) on ``M K`` time samples up to the last
-  arrival. The distance of two vehicles is ``(V_i + V_j)``-Lipschitz in time, so
-  the same midpoint bound holds; margin = bound minus ``Rs_i + Rs_j``.
+  arrival. Between two samples the relative position stays within
+  ``h² (V_i² κ_i + V_j² κ_j)/8`` of its chord, on which the distance is convex:
+  the same tangent-line bound holds (in an interval where a vehicle arrives, the
+  ``(V_i + V_j)``-Lipschitz midpoint bound); margin = bound minus
+  ``Rs_i + Rs_j``.
 * **curvature continuity** (G²) at the joints of chains: the jump of the exact
   end curvature vectors (from the control points) is at most
   ``continuity_tolerance κmax``.
@@ -123,13 +126,6 @@ class Certificate:
 MARGIN_NAMES = ("curvature", "torsion", "clearance", "separation", "equal_length")
 
 
-def _pair_bound(f: jax.Array, lip: jax.Array, h: jax.Array) -> jax.Array:
-    """Lower bound of a ``lip``-Lipschitz function sampled ``h`` apart on the last
-    axis: ``min_j (f_j + f_{j+1})/2 - lip h / 2``."""
-    mid = 0.5 * (f[..., 1:] + f[..., :-1])
-    return jnp.min(mid, axis=-1) - 0.5 * lip * h
-
-
 def _chord_clearance(curves, active, problem, t, enclose_boxes):
     """Sampled clearance ``(A, K, M)`` (distance minus ``Rs``) and its certified
     lower bound per segment ``(A, K)``.
@@ -157,16 +153,7 @@ def _chord_clearance(curves, active, problem, t, enclose_boxes):
     g0, g1 = jnp.clip(g0, -n, n), jnp.clip(g1, -n, n)  # 1-Lipschitz
     ok = jnp.isfinite(f0) & jnp.isfinite(f1)
     f0z, f1z = jnp.where(ok, f0, 0.0), jnp.where(ok, f1, 0.0)
-    # the lines meet where f0 + g0 x = f1 + g1 (x - 1)
-    den = g1 - g0
-    safe = den > 0
-    lam = jnp.clip((f0z - f1z + g1) / jnp.where(safe, den, 1.0), 0.0, 1.0)
-
-    def envelope(x):  # the upper envelope of the two tangent lines at x
-        return jnp.maximum(f0z + g0 * x, f1z + g1 * (x - 1.0))
-
-    low = jnp.minimum(jnp.minimum(envelope(0.0), envelope(1.0)), envelope(lam))
-    low = jnp.where(ok, jnp.minimum(low, jnp.minimum(f0z, f1z)), jnp.inf)
+    low = jnp.where(ok, _envelope_low(f0z, f1z, g0, g1), jnp.inf)
     rs = problem.safety_radius[:, None, None]
     cp = curves.control_points
     d2 = cp[..., 2:, :] - 2.0 * cp[..., 1:-1, :] + cp[..., :-2, :]
@@ -179,26 +166,64 @@ def _chord_clearance(curves, active, problem, t, enclose_boxes):
     return clr, jnp.where(on, bound, jnp.inf)
 
 
-def _separation_scan(curves, seg_mask, problem, t_end, num_times, chunk):
+def _envelope_low(fa, fb, g0, g1):
+    """Least value on ``[0, 1]`` of the upper envelope of the tangent lines of a
+    convex function with values ``fa``, ``fb`` and derivatives ``g0``, ``g1``
+    at 0 and 1 (a lower bound of its minimum there); never above ``fa``, ``fb``."""
+    den = g1 - g0
+    # the lines meet where fa + g0 x = fb + g1 (x - 1)
+    lam = jnp.clip((fa - fb + g1) / jnp.where(den > 0, den, 1.0), 0.0, 1.0)
+
+    def envelope(x):
+        return jnp.maximum(fa + g0 * x, fb + g1 * (x - 1.0))
+
+    low = jnp.minimum(jnp.minimum(envelope(0.0), envelope(1.0)), envelope(lam))
+    return jnp.minimum(low, jnp.minimum(fa, fb))
+
+
+def _separation_scan(curves, seg_mask, problem, t_end, num_times, chunk, kmax, flight):
     """Sampled min distance and certified lower bound per pair, ``(A, A)`` each,
-    over ``num_times`` times in ``[0, t_end]``, ``chunk`` at a time (memory)."""
+    over ``num_times`` times in ``[0, t_end]``, ``chunk`` at a time (memory).
+
+    Between two samples the relative position ``r = p_i - p_j`` stays within
+    ``h² (V_i² κ_i + V_j² κ_j) / 8`` of its chord (arc-length motion at constant
+    speed: ``|p''| = V² |κ|``, ``kmax`` the certified maxima), and ``|r|`` is
+    convex along the chord: the tangent-line envelope bounds it. An interval in
+    which a vehicle arrives (its velocity drops to zero) keeps the Lipschitz
+    bound ``(d_a + d_b)/2 - (V_i + V_j) h / 2``."""
     a = problem.agent_mask
     n = a.shape[0]
     dtype = curves.dtype
     pair = a[:, None] & a[None, :] & ~jnp.eye(n, dtype=bool)
     num_chunks = -(-(num_times - 1) // chunk)
     h = t_end / (num_chunks * chunk)
-    lip = problem.speed[:, None] + problem.speed[None, :]
+    v = problem.speed
+    lip = v[:, None] + v[None, :]
+    acc = v * v * kmax  # (A,)
+    dev = h * h / 8.0 * (acc[:, None] + acc[None, :])  # (A, A)
 
     def body(carry, j):
         dmin, bound = carry
         k = j * chunk + jnp.arange(chunk + 1, dtype=dtype)
         times = k * h
         pos = positions_at_times(curves, seg_mask, problem.speed, times)
-        dist = safe_norm(pos[:, None] - pos[None, :])  # (A, A, C + 1)
+        rel = pos[:, None] - pos[None, :]  # (A, A, C + 1, dim)
+        dist = safe_norm(rel)
+        chord = rel[..., 1:, :] - rel[..., :-1, :]
+        unit = rel / jnp.where(dist > 0, dist, 1.0)[..., None]
+        g0 = jnp.sum(unit[..., :-1, :] * chord, -1)
+        g1 = jnp.sum(unit[..., 1:, :] * chord, -1)
+        fa, fb = dist[..., :-1], dist[..., 1:]
+        smooth = _envelope_low(fa, fb, g0, g1) - dev[..., None]
+        lipschitz = 0.5 * (fa + fb) - 0.5 * lip[..., None] * h
+        ta, tb = times[:-1], times[1:]
+        arrives = (ta < flight[:, None]) & (flight[:, None] < tb)  # (A, C)
+        kink = arrives[:, None] | arrives[None, :]
+        low = jnp.where(kink, lipschitz, smooth)
+        low = jnp.where(pair[..., None], low, jnp.inf)
         dist = jnp.where(pair[..., None], dist, jnp.inf)
         dmin = jnp.minimum(dmin, jnp.min(dist, -1))
-        bound = jnp.minimum(bound, _pair_bound(dist, lip, h))
+        bound = jnp.minimum(bound, jnp.min(low, -1))
         return (dmin, bound), None
 
     init = (jnp.full((n, n), jnp.inf, dtype), jnp.full((n, n), jnp.inf, dtype))
@@ -270,12 +295,19 @@ def certify(
     min_clear = jnp.min(jnp.where(active[..., None], clr, jnp.inf), axis=(-1, -2))
     min_clear = min_clear + rs
 
-    # separation on a dense time grid + Lipschitz gap
+    # separation on a dense time grid, bounded between samples
     speed = problem.speed
     flight = jnp.where(agent, length / speed, 0.0)
     t_end = jnp.maximum(jnp.max(flight), jnp.finfo(dtype).tiny)
     dmin, dbound = _separation_scan(
-        curves, active, problem, t_end, num_samples * n_seg, time_chunk
+        curves,
+        active,
+        problem,
+        t_end,
+        num_samples * n_seg,
+        time_chunk,
+        jnp.max(kmax, axis=-1),
+        flight,
     )
     required = rs[:, None] + rs[None, :]
     pair_margin = dbound - required
