@@ -25,7 +25,6 @@ import os
 import pickle
 
 import jax
-import numpy as np
 
 from ._io import atomic_write_bytes
 
@@ -151,13 +150,13 @@ def compile_cached(name, fn, args):
     path = os.path.join(folder, _key(name, treedef, leaves) + ".jaxexport")
     hit = _load(path) if os.path.exists(path) else None
     if hit is None:
-        out_tree = []
+        trees = []  # the output tree, recorded while exporting
 
         def flat(*xs):
             out, tree = jax.tree_util.tree_flatten(
                 fn(*jax.tree_util.tree_unflatten(treedef, xs))
             )
-            out_tree.append(tree)
+            trees.append(tree)
             return out
 
         specs = [
@@ -168,31 +167,31 @@ def compile_cached(name, fn, args):
             exported = jax.export.export(jax.jit(flat))(*specs)
         except Exception:  # not exportable (a host callback, ...): plain jit
             return fn.lower(*args).compile()
+        out_tree = trees[0]
         try:
             # the Exported itself (its serialize() needs flatbuffers, which is
             # not a dependency); the key pins the JAX version that reads it;
             # the VJP hook is a closure and is not needed to call it
             blob = pickle.dumps(
-                (out_tree[0], dataclasses.replace(exported, _get_vjp=None))
+                (out_tree, dataclasses.replace(exported, _get_vjp=None))
             )
             atomic_write_bytes(path, blob)
         except (OSError, pickle.PicklingError, TypeError, AttributeError):
             pass
     else:
         out_tree, exported = hit
-        out_tree = [out_tree]
     compiled = jax.jit(exported.call).lower(*leaves).compile()
 
     def call(*a):
         return jax.tree_util.tree_unflatten(
-            out_tree[0], compiled(*jax.tree_util.tree_leaves(a))
+            out_tree, compiled(*jax.tree_util.tree_leaves(a))
         )
 
     return call
 
 
 def _avals(leaves):
-    return tuple((tuple(np.shape(x)), str(jax.typeof(x))) for x in leaves)
+    return tuple(str(jax.typeof(x)) for x in leaves)
 
 
 def jit(fun, *, static_argnums=(), static_argnames=()):
@@ -209,8 +208,8 @@ def jit(fun, *, static_argnums=(), static_argnames=()):
         raise ValueError(
             f"`fun` must be a module-level function, got {fun.__qualname__!r}"
         )
-    static_argnums = (
-        (static_argnums,) if isinstance(static_argnums, int) else tuple(static_argnums)
+    static_argnums = tuple(
+        sorted((static_argnums,) if isinstance(static_argnums, int) else static_argnums)
     )
     static_argnames = (
         (static_argnames,)
@@ -252,5 +251,4 @@ def jit(fun, *, static_argnums=(), static_argnames=()):
             table[key] = exe
         return exe(dyn, dyn_kw)
 
-    wrapper.jitted = jitted
     return wrapper

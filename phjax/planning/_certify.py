@@ -290,7 +290,6 @@ def certify(
     t = jnp.linspace(0.0, 1.0, num_samples, dtype=dtype)
     clr, seg_bound = _chord_clearance(curves, active, problem, t, enclose_boxes)
     rs = problem.safety_radius
-    cp = curves.control_points
     clear_margin = jnp.min(jnp.where(active, seg_bound, jnp.inf), axis=-1)
     min_clear = jnp.min(jnp.where(active[..., None], clr, jnp.inf), axis=(-1, -2))
     min_clear = min_clear + rs
@@ -330,7 +329,7 @@ def certify(
             eq_margin,
         ]
     ).astype(dtype)
-    finite = jnp.all(jnp.isfinite(cp) | ~active[..., None, None])
+    finite = jnp.all(jnp.isfinite(curves.control_points) | ~active[..., None, None])
     finite &= jnp.all(jnp.isfinite(jnp.where(active, kmax + tmax + seg_len, 0.0)))
     ok_nan = ~jnp.any(jnp.isnan(margins))
     tol = jnp.asarray(length_tolerance, dtype=dtype)
