@@ -77,6 +77,13 @@ def random_swarm(rng, index: int, dim: int):
     ).validate()
 
 
+def _say(msg: str) -> None:
+    """Progress on stderr, so the JSON line on stdout stays the only output."""
+    import sys
+
+    print(f"planner_random: {msg}", file=sys.stderr, flush=True)
+
+
 def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
     from phjax.planning import PlanConfig, plan_swarms
 
@@ -93,8 +100,13 @@ def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
         if not scen:
             continue
         t = time.perf_counter()
-        res = plan_swarms(scen, config=PlanConfig())
+        _say(f"{len(scen)} {dim}D swarms at the defaults")
+        res = plan_swarms(scen, config=PlanConfig(), progress=_say)
         timing[f"{dim}d_s"] = time.perf_counter() - t
+        _say(
+            f"{dim}D: {sum(bool(r.feasible) for r in res)} of {len(res)} certified"
+            f" at the defaults in {timing[f'{dim}d_s']:.0f} s"
+        )
         for s, r in zip(scen, res, strict=True):
             rows.append(
                 dict(
@@ -122,7 +134,10 @@ def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
                 if not next(r for r in rows if r["name"] == s.name)["default"]
             ]
             if fail:
-                for s, r in zip(fail, plan_swarms(fail, config=generous), strict=True):
+                _say(f"{len(fail)} uncertified swarms again with generous settings")
+                for s, r in zip(
+                    fail, plan_swarms(fail, config=generous, progress=_say), strict=True
+                ):
                     next(x for x in rows if x["name"] == s.name)["generous"] = bool(
                         r.feasible
                     )

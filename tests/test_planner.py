@@ -597,11 +597,69 @@ def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():
         ],
         config=PlanConfig.preset("fast"),
     )
-    assert alone.feasible
+    assert alone.feasible and crowd.feasible, crowd.violations
     c = crowd.certificate
     assert c.curvature_margin[0] >= 0 and c.clearance_margin[0] >= 0
-    np.testing.assert_allclose(crowd.length[0], alone.length[0], rtol=5e-3)
+    # independence detection plans the lone vehicle alone in both framings: the
+    # same plan, up to the batch's reduction order
+    np.testing.assert_allclose(
+        np.asarray(crowd.curves.control_points)[0],
+        np.asarray(alone.curves.control_points)[0],
+        rtol=1e-12,
+        atol=1e-12 * 30.0,
+    )
+    np.testing.assert_allclose(crowd.length[0], alone.length[0], rtol=1e-12)
     # the lone vehicle's plan passes the independent dense check in the crowd too
     t = np.linspace(0.0, 1.0, 20001)
     cp = np.asarray(crowd.curves.control_points)[0, 0]
     assert np.max(np.abs(_np_signed_curvature(cp, t))) <= 1 / 3 + 1e-9
+
+
+def test_reach_boxes_group_vehicles_that_may_meet():
+    """Vehicles start in one group when their reach boxes (start-goal box grown
+    by a turning diameter and the safety radius) overlap, apart otherwise."""
+    from phjax.planning._independence import initial_groups
+
+    near = _vehicle("near", (7.0, 0.0), 90.0, (7.0, 30.0), 90.0)  # 7 m from A
+    far = _vehicle("far", (0.0, 200.0), 0.0, (30.0, 200.0), 0.0)
+    chain = _vehicle("chain", (20.5, 0.0), 90.0, (20.5, 30.0), 90.0)  # 13.5 m from near
+    a = _vehicle("A", (0.0, 0.0), 90.0, (0.0, 30.0), 90.0)
+    opts = ScenarioOptions(equal_length=False)
+    prob = Scenario("g", 2, (a, far, near, chain), (), opts).to_problem(
+        agent_capacity=8
+    )
+    prob = jax.tree_util.tree_map(lambda x: x[None], prob)
+    groups = initial_groups(prob, 0)
+    # A-near overlap (grown by 2*3 + 1 = 7 m each), near-chain too: one group
+    assert [g.tolist() for g in groups] == [[0, 2, 3], [1]]
+
+
+@_PLANNED  # rounds of the shapes of `planned` (merged) and of the chains test
+def test_conflicting_groups_are_merged_and_planned_together(planned, monkeypatch):
+    """Independence detection: two vehicles planned apart (forced here) whose
+    plans violate separation are merged and re-planned as one swarm; the joint
+    plan passes the independent dense check."""
+    import phjax.planning._independence as ind
+
+    def singletons(prob, b):
+        return [np.array([i]) for i in np.flatnonzero(np.asarray(prob.agent_mask[b]))]
+
+    monkeypatch.setattr(ind, "initial_groups", singletons)
+    # C-shapes bulging towards each other: alone they pass 1.75 m apart
+    scen = Scenario(
+        "bulges",
+        2,
+        (
+            _vehicle("A", (0.0, 0.0), 60.0, (0.0, 30.0), 120.0),
+            _vehicle("B", (6.0, 0.0), 120.0, (6.0, 30.0), 60.0),
+        ),
+        (Obstacle("box", min=(60.0, 80.0), max=(64.0, 84.0)), *FAR),
+        ScenarioOptions(max_segments=1, equal_length=False),
+    )
+    lines = []
+    r = plan_swarm(scen, config=CFG, progress=lines.append)
+    assert any("2 independent group(s)" in x for x in lines), lines
+    assert any("1 merged group(s) planned together" in x for x in lines), lines
+    assert r.feasible, r.violations
+    _, dmin = _dense_check(scen, r)
+    assert dmin >= 2.0

@@ -112,7 +112,9 @@ class PlanConfig:
             time not counted): a swarm that fails certification is re-planned
             at the next level (new seed and wider slacks, more restarts and
             steps, one more segment) while the solves so far took less;
-            ``None``: no escalation (host-side, never traced).
+            ``None``: no escalation (host-side, never traced). In a batch
+            (:func:`~phjax.planning.plan_swarms`) the budget is per swarm: the
+            batch's solving time divided by its number of swarms.
     """
 
     num_steps: int = 400

@@ -482,8 +482,8 @@ def _plan_arrays(
             factory,
             args,
             lambda: say(
-                f"  tracing and compiling the {labels[key[0]]} for this problem "
-                "size (the compile is cached on disk for the next run)"
+                f"  preparing the {labels[key[0]]} for this problem size (traced "
+                "and compiled on a cold cache, loaded from the disk cache after)"
             ),
         )
         clock["compile"] += dt
@@ -790,8 +790,9 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         feas = np.asarray(out["certificate"].feasible)
         todo = np.flatnonzero(~feas)
         # the budget bounds solving, not compiling (a cold cache compiles
-        # every new problem size once)
-        if todo.size == 0 or out["timing"]["solve"] >= limit:
+        # every new problem size once), per swarm: a batch's solves are
+        # shared by its swarms
+        if todo.size == 0 or out["timing"]["solve"] / nb >= limit:
             break
         say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
         # a small batch is padded back to level 0's size (repeating a failing
@@ -883,7 +884,11 @@ def plan_swarms(
         One :class:`PlanResult` per swarm, in order. ``timing`` is the batch's
         (shared by all results). A swarm that fails certification is re-planned
         up the escalation ladder while ``config.time_limit`` allows;
-        ``PlanResult.level`` says which level's plan was kept.
+        ``PlanResult.level`` says which level's plan was kept. In a swarm
+        without equal arrival, vehicles that cannot meet are planned apart
+        (independence detection, :mod:`phjax.planning._independence`): a
+        vehicle's plan does not depend on unrelated vehicles; the certificate
+        is the whole swarm's.
 
     Raises:
         ValueError: unknown method; TypeError: wrong input type.
@@ -892,7 +897,9 @@ def plan_swarms(
     prob, names, scen_names, dim, segs, enclose = _as_problems(scenarios, names)
     # (options.enclosing_ball: Scenario.to_problem already replaced the boxes)
     k_max = config.max_segments or segs or 1
-    out = _plan_escalating(prob, method, config, k_max, progress)
+    from ._independence import plan_independent
+
+    out = plan_independent(prob, method, config, k_max, progress)
     arrays = (out["curves"], out["segment_mask"], out["certificate"])
     eq_flags = np.asarray(prob.equal_length)
     tol = float(config.length_tolerance)

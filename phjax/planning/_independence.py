@@ -1,0 +1,242 @@
+"""Independence detection: vehicles that cannot meet are planned apart.
+
+Without equal arrival, a swarm's vehicles are coupled only through separation.
+Planning all of them as one joint problem makes a vehicle's plan depend on
+vehicles it never meets (the shared restart ranking and solve, and a capacity
+bucket of the whole crowd whose pair terms grow quadratically). Instead, as in
+independence detection for multi-agent path finding:
+
+1. The vehicles start in groups: the connected components of the graph that
+   joins two vehicles whose *reach boxes* overlap (the box of start and goal
+   grown by a turning diameter ``2 / κmax`` and the safety radius): vehicles
+   likely to meet are planned together from the start.
+2. Each group is planned as a swarm of its own (the groups of one capacity
+   bucket in one batched call, each with the escalation ladder).
+3. The assembled swarm is certified as a whole. Groups with a pair of vehicles
+   whose separation is not certified are merged and re-planned together, until
+   no two groups conflict (at worst the whole swarm: the joint solve).
+
+The reported certificate is always the whole swarm's, so a plan found this way
+is certified exactly as a joint one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._compile import bucket_capacity
+from ._problem import SwarmProblem
+
+__all__ = ["plan_independent"]
+
+_AGENT_PAD = {  # stack_problems' padding agent: a unit segment along +x
+    "start": "zero",
+    "goal": "ex",
+    "start_direction": "ex",
+    "goal_direction": "ex",
+    "max_curvature": 1.0,
+    "max_torsion": 1.0,
+    "safety_radius": 1.0,
+    "speed": 1.0,
+}
+
+
+def initial_groups(prob: SwarmProblem, b: int) -> list[np.ndarray]:
+    """Swarm ``b``'s active vehicles grouped by overlapping reach boxes (each
+    group's indices ascending; groups ordered by their first vehicle)."""
+    idx = np.flatnonzero(np.asarray(prob.agent_mask[b]))
+    p0, p1 = np.asarray(prob.start[b])[idx], np.asarray(prob.goal[b])[idx]
+    grow = 2.0 / np.asarray(prob.max_curvature[b])[idx]
+    grow = grow + np.asarray(prob.safety_radius[b])[idx]
+    lo = np.minimum(p0, p1) - grow[:, None]
+    hi = np.maximum(p0, p1) + grow[:, None]
+    touch = np.all((lo[:, None] <= hi[None, :]) & (lo[None, :] <= hi[:, None]), -1)
+    return _components(touch, idx)
+
+
+def _components(adjacent: np.ndarray, idx: np.ndarray) -> list[np.ndarray]:
+    """Connected components of a symmetric boolean adjacency (labels ``idx``)."""
+    n = adjacent.shape[0]
+    label = np.arange(n)
+    while True:  # label propagation: at most n sweeps of an (n, n) min
+        new = np.min(np.where(adjacent | np.eye(n, dtype=bool), label[None], n), 1)
+        if np.array_equal(new, label):
+            break
+        label = new
+    return [idx[label == r] for r in np.unique(label)]
+
+
+def _gather(prob: SwarmProblem, items, cap: int) -> SwarmProblem:
+    """The groups ``items`` (``(swarm, vehicle indices)`` each) as a batched
+    problem of agent capacity ``cap`` (padding agents masked off)."""
+    arr = jax.tree_util.tree_map(np.asarray, prob)
+    rows = np.asarray([b for b, _ in items])
+    take = np.zeros((len(items), cap), dtype=int)
+    mask = np.zeros((len(items), cap), dtype=bool)
+    for r, (_, ix) in enumerate(items):
+        take[r, : len(ix)], mask[r, : len(ix)] = ix, True
+    dim = prob.dim
+    fields = {}
+    for name, pad in _AGENT_PAD.items():
+        x = getattr(arr, name)[rows[:, None], take]
+        if isinstance(pad, str):
+            pad = np.zeros(dim) if pad == "zero" else np.eye(dim)[0]
+        elif name == "max_torsion" and dim == 2:
+            pad = np.inf
+        m = mask.reshape(mask.shape + (1,) * (x.ndim - 2))
+        fields[name] = np.where(m, x, np.asarray(pad, x.dtype))
+    fields["agent_mask"] = mask
+    for f in dataclasses.fields(SwarmProblem):
+        if f.name not in fields:
+            fields[f.name] = getattr(arr, f.name)[rows]
+    return jax.tree_util.tree_map(jnp.asarray, SwarmProblem(**fields))
+
+
+def _straight(prob: SwarmProblem, shape):
+    """Placeholder curves for padding agents ``(*shape)``: a unit segment along
+    +x (``u = 1``: hodograph ``(1, 0[, 0])``)."""
+    from .. import PHQuintic
+
+    dim = prob.dim
+    dt = np.asarray(prob.start).dtype
+    cp = np.zeros(shape + (6, dim), dt)
+    cp[..., 0] = np.linspace(0.0, 1.0, 6)
+    pre = np.zeros(shape + (3, 2 if dim == 2 else 4), dt)
+    pre[..., 0] = 1.0
+    return PHQuintic(cp, pre)
+
+
+def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
+    """Plan a batch of swarms by independence detection (module docstring).
+
+    Swarms demanding equal arrival, single vehicles, swarms whose vehicles all
+    share one group and every swarm of the thesis method are planned whole;
+    when no swarm splits, the batch goes to
+    :func:`~phjax.planning._swarm._plan_escalating` unchanged.
+
+    Returns:
+        ``_plan_escalating``'s dict (curves, segment_mask, certificate,
+        iterations, timing, level, levels) for the whole batch.
+    """
+    from .. import PHQuintic
+    from ._solver import batched_certify
+    from ._swarm import (
+        _compiled,
+        _escalation_levels,
+        _num_devices,
+        _pad_batch,
+        _padded_segments,
+        _plan_escalating,
+        _replicate,
+        _shard,
+    )
+
+    say = progress or (lambda msg: None)
+    agent = np.asarray(prob.agent_mask)
+    nb = agent.shape[0]
+    groups = [[np.flatnonzero(agent[b])] for b in range(nb)]
+    if method == "gradient":
+        free = ~np.asarray(prob.equal_length) & (agent.sum(1) > 1)
+        for b in np.flatnonzero(free):
+            groups[b] = initial_groups(prob, b)
+    split = np.asarray([len(g) > 1 for g in groups])
+    if not split.any():
+        return _plan_escalating(prob, method, config, k_max, progress)
+    n_groups = sum(len(groups[b]) for b in np.flatnonzero(split))
+    say(
+        f"{int(agent[split].sum())} vehicle(s) of {int(split.sum())} swarm(s) without"
+        f" equal arrival: {n_groups} independent group(s), each planned alone"
+    )
+    spent = {"compile": 0.0, "solve": 0.0}
+    iterations = 0
+    plans = {}  # (swarm, vehicle tuple) -> (its call's dict, its row, its level)
+
+    def plan(items):
+        nonlocal iterations
+        by_cap = {}
+        for it in items:
+            by_cap.setdefault(bucket_capacity(len(it[1])), []).append(it)
+        for cap, its in sorted(by_cap.items()):
+            cfg = config
+            if config.time_limit is not None:  # per swarm, as in _plan_escalating
+                left = float(config.time_limit) - spent["solve"] / nb
+                cfg = dataclasses.replace(config, time_limit=max(left, 0.0))
+            out = _plan_escalating(
+                _gather(prob, its, cap), method, cfg, k_max, progress
+            )
+            iterations += out["iterations"]
+            for key in spent:
+                spent[key] += out["timing"][key]
+            for r, (b, ix) in enumerate(its):
+                plans[(b, tuple(ix))] = (out, r, int(out["level"][r]))
+
+    def assemble():
+        """Every swarm from its groups' plans, at the batch's agent capacity
+        and one segment capacity."""
+        k = max(o[0]["segment_mask"].shape[-1] for o in plans.values())
+        pad = _straight(prob, agent.shape + (k,))
+        cp, pre = np.array(pad.control_points), np.array(pad.preimage)
+        segm = np.zeros(agent.shape + (k,), dtype=bool)
+        for b in range(nb):
+            for g in groups[b]:
+                out, row, _ = plans[(b, tuple(g))]
+                out = _padded_segments(out, k)
+                n = len(g)
+                cp[b, g] = np.asarray(out["curves"].control_points[row, :n])
+                pre[b, g] = np.asarray(out["curves"].preimage[row, :n])
+                segm[b, g] = np.asarray(out["segment_mask"][row, :n])
+        return cp, pre, segm
+
+    plan([(b, g) for b in range(nb) for g in groups[b]])
+    cfg_c = dataclasses.replace(config, max_segments=None, time_limit=None)
+    cfg_r = _replicate(cfg_c.data(prob.start.dtype))
+    while True:
+        # every swarm certified whole
+        cp, pre, segm = assemble()
+        curves = PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
+        n_pad = (-nb) % _num_devices()
+        args = (*_shard(_pad_batch((curves, jnp.asarray(segm), prob), n_pad)), cfg_r)
+        exe, dt = _compiled(("certify",), lambda: batched_certify, args)
+        t0 = time.perf_counter()
+        cert = jax.tree_util.tree_map(lambda x: np.asarray(x)[:nb], exe(*args))
+        spent["compile"] += dt
+        spent["solve"] += time.perf_counter() - t0
+        merged = []
+        for b in range(nb):
+            if len(groups[b]) == 1:
+                continue
+            label = np.full(agent.shape[1], -1)
+            for j, g in enumerate(groups[b]):
+                label[g] = j
+            bad = ~(cert.pair_margin[b] >= 0) & (label[:, None] != label[None, :])
+            bad &= (label[:, None] >= 0) & (label[None, :] >= 0)
+            if not bad.any():
+                continue
+            adj = np.zeros((len(groups[b]),) * 2, dtype=bool)
+            adj[label[np.nonzero(bad)[0]], label[np.nonzero(bad)[1]]] = True
+            comps = _components(adj | adj.T, np.arange(len(groups[b])))
+            new = [np.sort(np.concatenate([groups[b][j] for j in c])) for c in comps]
+            merged += [(b, g) for g, c in zip(new, comps, strict=True) if len(c) > 1]
+            groups[b] = sorted(new, key=lambda g: g[0])
+        if not merged:
+            break
+        say(
+            f"separation conflicts between groups: {len(merged)} merged group(s)"
+            " planned together"
+        )
+        plan(merged)
+    level = [max(plans[(b, tuple(g))][2] for g in groups[b]) for b in range(nb)]
+    return dict(
+        curves=PHQuintic(cp, pre),
+        segment_mask=segm,
+        certificate=cert,
+        iterations=iterations,
+        timing=spent,
+        level=np.asarray(level, np.int32),
+        levels=[lv[0] for lv in _escalation_levels(config, k_max)],
+    )
