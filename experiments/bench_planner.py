@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 
 import numpy as np
@@ -102,9 +103,14 @@ def run(quick: bool = False, presets=("default", "fast")) -> dict:
         "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
         "quick": quick,
     }
+
+    def say(msg):  # progress on stderr: stdout keeps the one JSON line
+        print(f"bench_planner: {msg}", file=sys.stderr, flush=True)
+
     for name in presets:
         cfg = PlanConfig.preset(name)
         rec = {}
+        say(f"{name}: thesis-2d, first call and 3 repeats")
         r, dt = _timed(lambda c=cfg: plan_swarm(thesis, config=c))
         rec["thesis2d_first_call_s"] = dt
         rec["thesis2d_feasible"] = bool(r.feasible)
@@ -113,12 +119,14 @@ def run(quick: bool = False, presets=("default", "fast")) -> dict:
             _timed(lambda c=cfg: plan_swarm(thesis, config=c))[1] for _ in range(3)
         ]
         rec["latency_3_vehicles_p50_s"] = float(np.median(times))
+        say(f"{name}: {n_batch} random 3-vehicle swarms, twice")
         rs, dt = _timed(lambda c=cfg: plan_swarms(batch, config=c))
         rec["batch_first_call_s"] = dt
         rs, dt = _timed(lambda c=cfg: plan_swarms(batch, config=c))
         rec["batch_swarms"] = n_batch
         rec["vehicle_plans_per_s"] = 3 * n_batch / dt
         rec["batch_certified_fraction"] = float(np.mean([x.feasible for x in rs]))
+        say(f"{name}: one {n_big}-vehicle swarm of independent pairs, twice")
         rb, dt = _timed(lambda c=cfg: plan_swarm(big, config=c))
         rb, dt = _timed(lambda c=cfg: plan_swarm(big, config=c))
         rec[f"swarm_{n_big}_vehicles_s"] = dt
