@@ -23,7 +23,6 @@ is certified exactly as a joint one.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import jax
 import jax.numpy as jnp
@@ -124,16 +123,12 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
         iterations, timing, level, levels) for the whole batch.
     """
     from .. import PHQuintic
-    from ._solver import batched_certify
     from ._swarm import (
-        _compiled,
+        _certificate_config,
+        _certify_batch,
         _escalation_levels,
-        _num_devices,
-        _pad_batch,
         _padded_segments,
         _plan_escalating,
-        _replicate,
-        _shard,
     )
 
     say = progress or (lambda msg: None)
@@ -182,10 +177,13 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
         pad = _straight(prob, agent.shape + (k,))
         cp, pre = np.array(pad.control_points), np.array(pad.preimage)
         segm = np.zeros(agent.shape + (k,), dtype=bool)
+        padded = {}  # each call's output padded to k once, not once per group
         for b in range(nb):
             for g in groups[b]:
                 out, row, _ = plans[(b, tuple(g))]
-                out = _padded_segments(out, k)
+                if id(out) not in padded:
+                    padded[id(out)] = _padded_segments(out, k)
+                out = padded[id(out)]
                 n = len(g)
                 cp[b, g] = np.asarray(out["curves"].control_points[row, :n])
                 pre[b, g] = np.asarray(out["curves"].preimage[row, :n])
@@ -193,19 +191,13 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
         return cp, pre, segm
 
     plan([(b, g) for b in range(nb) for g in groups[b]])
-    cfg_c = dataclasses.replace(config, max_segments=None, time_limit=None)
-    cfg_r = _replicate(cfg_c.data(prob.start.dtype))
+    cfg_r = _certificate_config(config, prob.start.dtype)
     while True:
         # every swarm certified whole
         cp, pre, segm = assemble()
-        curves = PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
-        n_pad = (-nb) % _num_devices()
-        args = (*_shard(_pad_batch((curves, jnp.asarray(segm), prob), n_pad)), cfg_r)
-        exe, dt = _compiled(("certify",), lambda: batched_certify, args)
-        t0 = time.perf_counter()
-        cert = jax.tree_util.tree_map(lambda x: np.asarray(x)[:nb], exe(*args))
-        spent["compile"] += dt
-        spent["solve"] += time.perf_counter() - t0
+        cert, t_compile, t_run = _certify_batch(cp, pre, segm, prob, cfg_r)
+        spent["compile"] += t_compile
+        spent["solve"] += t_run
         merged = []
         for b in range(nb):
             if len(groups[b]) == 1:
@@ -218,7 +210,8 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
             if not bad.any():
                 continue
             adj = np.zeros((len(groups[b]),) * 2, dtype=bool)
-            adj[label[np.nonzero(bad)[0]], label[np.nonzero(bad)[1]]] = True
+            i, j = np.nonzero(bad)
+            adj[label[i], label[j]] = True
             comps = _components(adj | adj.T, np.arange(len(groups[b])))
             new = [np.sort(np.concatenate([groups[b][j] for j in c])) for c in comps]
             merged += [(b, g) for g, c in zip(new, comps, strict=True) if len(c) > 1]

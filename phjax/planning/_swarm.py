@@ -627,19 +627,34 @@ def _merged(base, new, rows, prob, cfg_r, devices, *, prefer_shorter: bool):
         else:
             mixed.append(b)
     if mixed:  # the whole batch, as stage 1 certified it (the same compile)
-        from .. import PHQuintic
-
-        nb = cp.shape[0]
-        n_pad = (-nb) % _num_devices(devices)
-        curves = PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
-        args = _shard(_pad_batch((curves, jnp.asarray(sm), prob), n_pad), devices)
-        args = (*args, cfg_r)
-        exe, _ = _compiled(("certify",), lambda: batched_certify, args)
-        again = jax.tree_util.tree_map(np.asarray, exe(*args))
+        again, _, _ = _certify_batch(cp, pre, sm, prob, cfg_r, devices)
         for b in mixed:
             for f in names:
                 getattr(cert, f)[b] = getattr(again, f)[b]
     return dict(base, curves=base["curves"], segment_mask=sm, certificate=cert)
+
+
+def _certify_batch(cp, pre, segm, prob, cfg_r, devices=None):
+    """Certify a batch of assembled swarms (NumPy control points, preimages
+    and segment masks for every swarm of ``prob``) with the shared compiled
+    certificate. Returns ``(certificate (NumPy), compile s, run s)``."""
+    from .. import PHQuintic
+
+    nb = cp.shape[0]
+    n_pad = (-nb) % _num_devices(devices)
+    curves = PHQuintic(jnp.asarray(cp), jnp.asarray(pre))
+    args = _shard(_pad_batch((curves, jnp.asarray(segm), prob), n_pad), devices)
+    args = (*args, cfg_r)
+    exe, dt = _compiled(("certify",), lambda: batched_certify, args)
+    t0 = time.perf_counter()
+    cert = jax.tree_util.tree_map(lambda x: np.asarray(x)[:nb], exe(*args))
+    return cert, dt, time.perf_counter() - t0
+
+
+def _certificate_config(config: PlanConfig, dtype, devices=None):
+    """The certificate's settings (every level's: level 0's compile)."""
+    cfg = dataclasses.replace(config, max_segments=None, time_limit=None)
+    return _replicate(cfg.data(dtype), devices)
 
 
 def _dummy_init(prob: SwarmProblem, n: int, k_max: int):
@@ -811,12 +826,7 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
         out, new = _padded_segments(out, k), _padded_segments(new, k)
         before = np.asarray(out["certificate"].feasible).copy()
-        # the certificate's settings are every level's: level 0's compile
-        cfg_r = _replicate(
-            dataclasses.replace(config, max_segments=None, time_limit=None).data(
-                prob.start.dtype
-            )
-        )
+        cfg_r = _certificate_config(config, prob.start.dtype)
         out = _merged(out, new, todo, prob, cfg_r, None, prefer_shorter=False)
         changed = np.asarray(out["certificate"].feasible) != before
         level[todo[changed[todo]]] = i
