@@ -25,7 +25,8 @@ import sys
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "out", "ch7_tracking")
 SCENARIOS = ("tracking-known", "tracking-unknown", "tracking-changed", "tracking-fast")
 METHODS = ("thesis", "orbit", "gradient")
-KEYS = ("coverage_one", "coverage_two", "rmse_m", "convergence_time_s",
+KEYS = ("coverage_one", "coverage_two", "acquisition_time_s", "coverage_one_episode",
+        "coverage_two_episode", "rmse_m", "convergence_time_s",
         "planned_length_per_s", "max_curvature", "curvature_jump", "nees_mean",
         "feasible")
 
@@ -42,7 +43,7 @@ def run(quick: bool = False, runs: int = 20, tune: bool = False) -> dict:
     tuned = None
     if tune:
         s = builtin_scenario("tracking-known")
-        # the recipe of the shipped preset PRESETS["tuned"]
+        # gradient tuning of the continuous gains from PRESETS["tuned"]
         tuned, hist = tune_tracking(s, runs=2 if quick else 4,
                                     steps=16 if quick else 60, key=jr.PRNGKey(7),
                                     iterations=3 if quick else 25,
@@ -59,7 +60,7 @@ def run(quick: bool = False, runs: int = 20, tune: bool = False) -> dict:
     study_s = builtin_scenario("tracking-unknown" if not quick else "tracking-known")
     for interval in ((0.5,) if quick else (0.25, 0.5, 1.0)):
         duration = 8.0 if quick else 120.0
-        res = track_target(study_s, method="thesis", runs=runs, interval_s=interval,
+        res = track_target(study_s, runs=runs, interval_s=interval,
                            steps=int(round(duration / interval)), key=jr.PRNGKey(5))
         out["study"][interval] = {k: res.metrics[k] for k in KEYS}
     return out

@@ -34,7 +34,13 @@ KAPPA0 = (0.05, -0.08)  # start curvatures of the shared run (a curved hand-over
 
 @pytest.fixture(scope="module")
 def scenario():
-    return builtin_scenario("tracking-known")
+    # tracking-known with the UAVs starting 25 m (not 60 m) short of the
+    # target, so that the near-nadir cameras see it within the short horizon
+    d = builtin_scenario("tracking-known").to_dict()
+    for v in d["vehicles"]:
+        for end in ("start", "goal"):
+            v[end]["position"][0] += 35.0
+    return Scenario.from_dict(d)
 
 
 @pytest.fixture(scope="module")
@@ -136,6 +142,46 @@ def test_coverage_flags_agree_with_numpy_projection(scenario, noisy):
         cfg.cameras.tilt_deg))
     np.testing.assert_array_equal(noisy.visible, want)
     assert noisy.visible.any()
+
+
+def test_coverage_is_counted_from_each_runs_first_detection(noisy):
+    n_vis = noisy.visible.sum(-1)  # (R, T) independent recount
+    c1, c2, c1e, n = 0, 0, 0, 0
+    firsts = []
+    for row in n_vis:
+        seen = np.flatnonzero(row >= 1)
+        f = int(seen[0]) if seen.size else 0
+        firsts.append(f)
+        c1 += int(np.sum(row[f:] >= 1))
+        c2 += int(np.sum(row[f:] >= 2))
+        c1e += int(np.sum(row >= 1))
+        n += row.size - f
+    m = noisy.metrics
+    assert m["coverage_one"] == pytest.approx(c1 / n, abs=1e-15)
+    assert m["coverage_two"] == pytest.approx(c2 / n, abs=1e-15)
+    assert m["coverage_one_episode"] == pytest.approx(c1e / n_vis.size, abs=1e-15)
+    assert m["acquisition_time_s"] == pytest.approx(
+        np.mean(firsts) * float(noisy.times[1]), abs=1e-12)
+    assert m["coverage_one"] >= m["coverage_one_episode"]
+
+
+def test_fixes_are_fused_with_the_known_ground_height():
+    from phjax.tracking._loop import _on_ground
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(3, 3))
+    Rz = A @ A.T + 0.1 * np.eye(3)
+    z = rng.normal(size=3)
+    g, var = 0.7, 1e-3
+    # oracle: information-form fusion with the pseudo-measurement z3 = g
+    e3 = np.array([0.0, 0.0, 1.0])
+    info = np.linalg.inv(Rz) + np.outer(e3, e3) / var
+    R_want = np.linalg.inv(info)
+    z_want = R_want @ (np.linalg.solve(Rz, z) + e3 * g / var)
+    z2, R2 = jax.jit(_on_ground)(jnp.asarray(z), jnp.asarray(Rz), g, var)
+    np.testing.assert_allclose(np.asarray(z2), z_want, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(R2), R_want, rtol=1e-9, atol=1e-13)
+    assert abs(float(z2[2]) - g) < 0.05  # pulled onto the ground
 
 
 def test_failed_uav_contributes_no_measurements(scenario):
@@ -256,8 +302,11 @@ def test_tuning_gradient_is_finite(tuning):
 
 
 def test_tune_tracking_improves_its_objective(scenario):
+    # from the thesis rule (its extension flies whenever it passes the screen,
+    # so the gains being tuned act on the flown path)
     params, hist = tune_tracking(scenario, runs=RUNS, steps=STEPS,
-                                 key=jr.PRNGKey(2), iterations=4, learning_rate=0.05)
+                                 key=jr.PRNGKey(2), iterations=4, learning_rate=0.05,
+                                 init=ChaseParams.create())
     assert isinstance(params, ChaseParams)
     assert hist.shape == (5,)
     assert hist[-1] < hist[0]

@@ -57,7 +57,9 @@ def _summary(res, path) -> str:
     return "\n".join([
         f"{res.scenario}: {status} ({res.method}, {res.truth.shape[0]} run(s), "
         f"{len(res.times)} acquisitions)",
-        f"  coverage >=1 {m['coverage_one']:.3f}, >=2 {m['coverage_two']:.3f}; "
+        f"  coverage >=1 {m['coverage_one']:.3f}, >=2 {m['coverage_two']:.3f} "
+        f"from the first detection at {m['acquisition_time_s']:.1f} s (whole run "
+        f"{m['coverage_one_episode']:.3f} / {m['coverage_two_episode']:.3f}); "
         f"RMSE {m['rmse_m']:.3f} m; convergence {conv:.1f} s; "
         f"NEES {m['nees_mean']:.2f}",
         f"  max|kappa| {m['max_curvature']:.4f} (margin {m['curvature_margin']:.4g}), "

@@ -19,7 +19,7 @@
     interval_s = 0.5          # acquisition interval [s] (default: [cameras])
     comm_range_m = 400.0      # communication range R_c [m]
     ground_z = 0.0            # flat ground height [m]
-    accel_psd = 0.05          # filter's CWNA intensity [m^2/s^3]
+    accel_psd = 0.5           # filter's CWNA intensity [m^2/s^3]
     init_sigma_m = 10.0       # prior position std [m] (the target is cued)
     init_velocity_sigma = 5.0 # prior velocity std [m/s]
     settle_s = 20.0           # RMSE is taken over t >= settle_s
@@ -64,7 +64,7 @@ class TrackingConfig:
     interval_s: float = 0.5
     comm_range_m: float = 400.0
     ground_z: float = 0.0
-    accel_psd: float = 0.05
+    accel_psd: float = 0.5
     init_sigma_m: float = 10.0
     init_velocity_sigma: float = 5.0
     settle_s: float = 20.0

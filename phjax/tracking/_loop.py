@@ -11,7 +11,10 @@ One scan step is one acquisition at ``t_k = k Δt`` for every UAV at once:
    covariance and gates (:func:`phjax.triangulate`); exactly one usable
    detection: the bearing ray is intersected with the known flat ground
    ``z = ground_z`` (the thesis' DEM route, first-order covariance); none: the
-   filter only predicts;
+   filter only predicts; every fix is fused with the known ground height (the
+   target drives on the flat ground: :func:`_on_ground`, 1 cm std), which
+   removes the triangulation's depth error, mostly vertical, and through its
+   correlations part of the horizontal one;
 3. the constant-velocity Kalman filter predicts and updates (Joseph form,
    masked, :func:`phjax.kalman_update`);
 4. each UAV plans an extension of two PH quintics through an intermediate pose
@@ -229,6 +232,18 @@ def _ground_fix(c, d, ground_z, sp2, sb2):
     return q, cov, ok & (lam > 0)
 
 
+def _on_ground(z, Rz, ground_z, var):
+    """Fuse a 3D fix ``(z, Rz)`` with the known ground height (the target is on
+    the flat ground ``z = ground_z``, height std ``sqrt(var)``): the Gaussian
+    conditioning ``z' = z + k (g − z₃)``, ``R' = Rz − k e₃ᵀ Rz``,
+    ``k = Rz e₃ / (Rz₃₃ + var)``. The horizontal parts gain through the fix's
+    correlations (a triangulated point's depth error is mostly vertical)."""
+    k = Rz[:, 2] / (Rz[2, 2] + var)
+    z2 = z + k * (ground_z - z[2])
+    R2 = Rz - jnp.outer(k, Rz[2, :])
+    return z2, 0.5 * (R2 + R2.T)
+
+
 def _orbit_goal(params, aim, vel, p, V, horizon):
     """Two poses ahead on the Lyapunov guidance vector field around ``aim``."""
     R = params.orbit_radius
@@ -301,6 +316,8 @@ def _pairs(c, alive, rs):
     return dist, pair, need, min_sep, max_d
 
 
+#: Variance [m²] of the known ground height fused with every fix (1 cm std).
+GROUND_VAR = 1e-4
 #: Turn primitives of the candidate bank: end curvatures as fractions of κ_max.
 ARC_FRACTIONS = (-0.85, -0.5, -0.2, 0.0, 0.2, 0.5, 0.85)
 #: Relative margin of the in-loop curvature screen below κ_max.
@@ -491,6 +508,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         use_one = (n_vis >= 1) & ~use_tri & ok1
         z = jnp.where(use_tri, tri.estimate, q1)
         Rz = jnp.where(use_tri, tri.covariance, R1)
+        z, Rz = _on_ground(z, Rz, pb.ground_z, GROUND_VAR)
         xp, Pp = kalman_predict(x, P, F, Q)
         first = k == 0
         xp = jnp.where(first, x, xp)
