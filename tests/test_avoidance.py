@@ -106,6 +106,78 @@ def test_start_curvature_is_matched_g2():
         assert r.reason
 
 
+def _behind():
+    # the Table 6.1 poses with the vehicle heading away from the goal (240°)
+    u = np.array([np.cos(np.radians(240.0)), np.sin(np.radians(240.0))])
+    return FlightState(np.asarray(START.position), u, np.array([0.0]))
+
+
+def _dubins_length(state, goal, rho):
+    from phjax.planning._dubins import dubins_shortest_path
+
+    h0 = np.arctan2(state.direction[1], state.direction[0])
+    h1 = np.arctan2(goal.direction[1], goal.direction[0])
+    return float(dubins_shortest_path(np.r_[state.position, h0],
+                                      np.r_[goal.position, h1], rho).length)
+
+
+@pytest.mark.parametrize("weight,ratio", [(1.0, 1.25), (30.0, 1.15)])
+def test_goal_behind_is_reached_by_a_tight_turn(weight, ratio):
+    """A goal behind the vehicle: the Dubins-guided initialisation gives a
+    U-turn near the Dubins lower bound (the chord-based ones alone gave a loop
+    1.78 times as long at the default weight)."""
+    from phjax.avoidance._kernels import GradientConfig
+
+    fs = _behind()
+    r = replan_avoidance(fs, GOAL, [], LIMITS,
+                         config=GradientConfig(length_weight=weight))
+    assert r.feasible, r.reason
+    dense_check(r, [], LIMITS)
+    lower = _dubins_length(fs, GOAL, 1 / LIMITS.max_curvature)
+    assert lower <= r.length <= ratio * lower
+
+
+def test_quick_pass_solves_the_configs_problem():
+    from phjax.avoidance._kernels import GradientConfig, quick_config
+
+    cfg = GradientConfig(length_weight=30.0, clearance_slack=0.05)
+    q, base = cfg.quick, quick_config()
+    assert (q.length_weight, q.clearance_slack) == (30.0, 0.05)
+    assert (q.num_steps, q.num_starts, q.top) == (base.num_steps, base.num_starts,
+                                                  base.top)
+
+
+def test_dubins_guide_lies_on_the_dubins_path():
+    """The guide's lead-in and node poses against a NumPy integration of the
+    shortest Dubins word (x' = cos h, y' = sin h, h' = turn / rho)."""
+    from phjax.avoidance._kernels import DUBINS_RADIUS, _dubins_guide
+    from phjax.avoidance._problem import replan_case
+    from phjax.planning._dubins import _WORD_TURNS, dubins_shortest_path
+
+    fs = _behind()
+    case = replan_case(fs, GOAL, [BOX], LIMITS)
+    lead, dl, node, dn = (np.asarray(a) for a in jax.jit(_dubins_guide)(case))
+    rho = DUBINS_RADIUS / LIMITS.max_curvature
+    h0 = np.arctan2(fs.direction[1], fs.direction[0])
+    path = dubins_shortest_path(np.r_[fs.position, h0],
+                                np.r_[GOAL.position, np.radians(60.0)], rho)
+    pieces = np.asarray(path.segments)
+    turns = _WORD_TURNS[int(path.word)]
+    n = 200_000
+    s_all = np.linspace(0.0, pieces.sum(), n)
+    ds = s_all[1] - s_all[0]
+    piece = np.searchsorted(np.cumsum(pieces), s_all[:-1], side="right").clip(0, 2)
+    h = h0 + np.concatenate([[0.0], np.cumsum(turns[piece] / rho * ds)])
+    hm = 0.5 * (h[1:] + h[:-1])  # midpoint rule
+    xy = fs.position + np.concatenate(
+        [[[0.0, 0.0]], np.cumsum(np.stack([np.cos(hm), np.sin(hm)], -1) * ds, 0)])
+    for p, d, s in ((lead, dl, 0.5 * pieces[0]), (node, dn, pieces[0] + 0.5 * pieces[1])):
+        k = int(round(s / ds))
+        np.testing.assert_allclose(p, xy[k], atol=1e-3)
+        np.testing.assert_allclose(d, [np.cos(h[k]), np.sin(h[k])], atol=1e-4)
+    np.testing.assert_allclose(xy[-1], GOAL.position, atol=1e-3)  # the oracle closes
+
+
 def test_goal_covered_is_infeasible_with_reason():
     cover = Obstacle("box", min=(15.0, 38.0), max=(19.0, 42.0))
     r = replan_avoidance(START, GOAL, [BOX, cover], LIMITS)

@@ -71,8 +71,13 @@ ROUTE_NAMES = (
     "corridor",
     "single-segment",
     "thesis",
+    "dubins",
 )
 _CORRIDOR = ROUTE_NAMES.index("corridor")
+_DUBINS = ROUTE_NAMES.index("dubins")
+#: turning radius of the Dubins guide, in units of 1/κmax (room for the PH
+#: quintics' curvature to exceed the arcs' before the solve tightens them)
+DUBINS_RADIUS = 1.2
 
 
 @functools.partial(
@@ -150,12 +155,20 @@ class GradientConfig:
                     f"`quick` must be 'auto', None or a GradientConfig, got "
                     f"{self.quick!r}"
                 )
-            object.__setattr__(self, "quick", quick_config())
+            # the quick pass solves the same problem: it takes this config's
+            # weights and slacks (data), only its sizes are its own
+            object.__setattr__(self, "quick", dataclasses.replace(
+                quick_config(), **{k: getattr(self, k) for k in _SHARED_FIELDS}))
         elif self.quick is not None and not isinstance(self.quick, GradientConfig):
             raise ValueError(
                 f"`quick` must be 'auto', None or a GradientConfig, got "
                 f"{type(self.quick).__name__}"
             )
+
+
+#: the problem's weights and slacks, shared by a config and its quick pass
+_SHARED_FIELDS = ("length_weight", "clearance_slack", "curvature_slack",
+                  "penalty_start", "penalty_end")
 
 
 def quick_config() -> GradientConfig:
@@ -499,9 +512,49 @@ def _chain_from_x(x, case, branch=None):
     )
 
 
+def _dubins_guide(case):
+    """Lead-in and node poses on the horizontal Dubins path from the current
+    pose to the goal (radius ``DUBINS_RADIUS / κmax``): the lead-in halfway
+    along its first piece, the node halfway along its second; height (3D)
+    linear in arc length. The guide for goals behind the vehicle, where the
+    chord-based initialisations start a U-turn from a straight lead-in.
+
+    Returns ``(lead, lead_direction, node, node_direction)``, each ``(dim,)``."""
+    from ..planning._dubins import _WORD_TURNS, _advance, _shortest_one
+
+    sg = jax.lax.stop_gradient
+    st, gl = sg(case.start), sg(case.goal)
+    u0, u1 = sg(case.start_direction), sg(case.goal_direction)
+    dtype = st.dtype
+    h0 = jnp.arctan2(u0[1], u0[0])  # inputs held constant: no gradient
+    h1 = jnp.arctan2(u1[1], u1[0])
+    rho = DUBINS_RADIUS / sg(case.max_curvature)
+    pose0 = jnp.stack([st[0], st[1], h0])
+    pieces, word = _shortest_one(pose0, jnp.stack([gl[0], gl[1], h1]), rho)
+    pieces = jnp.where(jnp.isfinite(pieces), pieces, 0.0)
+    turns = jnp.asarray(_WORD_TURNS)[word]
+    lead = _advance(pose0, turns[0], 0.5 * pieces[0], rho)
+    p1 = _advance(pose0, turns[0], pieces[0], rho)
+    node = _advance(p1, turns[1], 0.5 * pieces[1], rho)
+    total = jnp.sum(pieces)
+    climb = safe_div(gl[2:] - st[2:], total)  # (dim - 2,): empty in 2D
+
+    def lift(pose, s):
+        xyz = jnp.concatenate([pose[:2], st[2:] + s * (gl[2:] - st[2:])])
+        d = jnp.concatenate([jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])]), climb])
+        return xyz.astype(dtype), safe_normalize(d).astype(dtype)
+
+    frac_lead = safe_div(0.5 * pieces[0], total)
+    frac_node = safe_div(pieces[0] + 0.5 * pieces[1], total)
+    (a, da), (b, db) = lift(lead, frac_lead), lift(node, frac_node)
+    return a, da, b, db
+
+
 def _initial_points(case):
     """``(B, dim)`` node positions, ``(B, dim)`` node directions, ``(B,)`` route
-    codes, ``(B,)`` validity (corridors need two real obstacles)."""
+    codes, ``(B,)`` validity (corridors need two real obstacles), and the
+    lead-in nodes' positions and directions ``(B, dim)`` (a straight lead-in
+    along the current heading, except on the Dubins guide)."""
     dim = case.dim
     dtype = case.start.dtype
     lo, hi, m = case.obstacle_lo, case.obstacle_hi, case.obstacle_mask
@@ -550,6 +603,16 @@ def _initial_points(case):
             codes.append(_CORRIDOR)
             valid.append(m[i] & m[j])
     del p
+    leads = [case.start + 0.2 * safe_norm(q - case.start) * case.start_direction
+             for q in pts]
+    lead_dirs = [case.start_direction] * len(pts)
+    a, da, b, db = _dubins_guide(case)
+    pts.append(b)
+    dirs.append(db)
+    codes.append(_DUBINS)
+    valid.append(jnp.asarray(True))
+    leads.append(a)
+    lead_dirs.append(da)
     pts = jnp.stack(pts)
     valid = jnp.stack(valid)
     pts = jnp.where(valid[:, None], pts, case.start + 0.5 * chord_v)
@@ -558,16 +621,18 @@ def _initial_points(case):
         jnp.stack(dirs),
         jnp.asarray(codes, jnp.int32),
         valid,
+        jnp.stack(leads),
+        jnp.stack(lead_dirs),
     )
 
 
-def _x0(case, point, direction):
-    """Initial variables: a lead-in node straight ahead (it absorbs the G² start
-    condition), then the avoidance node ``point`` with tangent ``direction``."""
+def _x0(case, point, direction, lead, lead_direction):
+    """Initial variables: the lead-in node ``lead`` with tangent
+    ``lead_direction`` (it absorbs the G² start condition), then the avoidance
+    node ``point`` with tangent ``direction``."""
     dtype = case.start.dtype
     chord = safe_norm(case.goal - case.start)
     unit = chord / K  # the chain's magnitude unit L0
-    lead = case.start + 0.2 * safe_norm(point - case.start) * case.start_direction
     m0 = safe_norm(lead - case.start) / unit
     m1 = safe_norm(point - lead) / unit
     m2 = safe_norm(case.goal - point) / unit
@@ -575,7 +640,7 @@ def _x0(case, point, direction):
     x = {
         "pos": (jnp.stack([lead, point]) - case.start) / chord,
         "ang": jnp.stack(
-            [angles_of_direction(case.start_direction), angles_of_direction(direction)]
+            [angles_of_direction(lead_direction), angles_of_direction(direction)]
         ),
         "logm": clip(jnp.stack([0.5 * (m0 + m1), 0.5 * (m1 + m2)])),
         "lg": clip(jnp.stack([m0, m2])),
@@ -776,8 +841,9 @@ def _gradient_kernel(case, cfg: GradientConfig):
     of least penalised cost then take the remaining steps (``solver="lm"``);
     the ``top`` best by sampled feasibility and objective go to the certificate.
     ``solver="auglag"`` solves every initialisation fully."""
-    pts, dirs, codes, valid = _initial_points(case)
-    x0 = jax.vmap(lambda p, d: _x0(case, p, d))(pts, dirs)
+    pts, dirs, codes, valid, leads, lead_dirs = _initial_points(case)
+    x0 = jax.vmap(lambda p, d, a, da: _x0(case, p, d, a, da))(pts, dirs, leads,
+                                                               lead_dirs)
     branches = jax.vmap(lambda x: _chain_from_x(x, case)[1])(x0)
     n_init = codes.shape[0]
 

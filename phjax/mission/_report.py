@@ -151,7 +151,9 @@ def report_markdown(rep: dict) -> str:
     if tr:
         lines += ["", f"## Tracking ({', '.join(rep['metrics']['trackers'])})", "",
                   "| metric | value |", "|---|---|"]
-        for k in ("coverage_one", "coverage_two", "rmse_m", "convergence_time_s",
+        for k in ("coverage_one", "coverage_two", "acquisition_time_s",
+                  "coverage_one_episode", "coverage_two_episode", "rmse_m",
+                  "convergence_time_s",
                   "nees_mean", "min_separation", "max_comm_distance",
                   "curvature_margin", "feasible"):
             val = tr.get(k)

@@ -418,15 +418,25 @@ def _lengths(segs):
     return np.asarray(arc_length(_stack(segs))) if segs else np.zeros(0)
 
 
+#: Weight of length against bending energy in the return legs' replan
+#: (``GradientConfig.length_weight``; 1 in-flight): a tracker often ends
+#: heading away from its goal, and the energy-first objective then prefers a
+#: wide loop to a tight U-turn (the mission's return legs were 1.5-2.6 times
+#: their Dubins length; 30 brings them within 1.2).
+RESUME_LENGTH_WEIGHT = 30.0
+
+
 def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
-    """Replan each tracker from its final pose to its goal (G²); fly the legs
-    through the pop-ups nobody has located yet."""
+    """Replan each tracker from its final pose to its goal (G²), shortest
+    first (``RESUME_LENGTH_WEIGHT``); fly the legs through the pop-ups nobody
+    has located yet."""
     from ..avoidance import (
         AvoidanceLimits,
         FlightState,
         replan_avoidance,
         simulate_flight,
     )
+    from ..avoidance._kernels import GradientConfig
     from ..avoidance._simulate import parse_popups
     from ..planning import Obstacle
 
@@ -444,7 +454,9 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
         lim = AvoidanceLimits.from_vehicle(veh[i])
         res.append(replan_avoidance(FlightState(p, u, np.array([k])), veh[i].goal,
                                     obstacles, lim, method=cfg.avoid_method,
-                                    obstacle_capacity=max(4, len(obstacles))))
+                                    obstacle_capacity=max(4, len(obstacles)),
+                                    config=GradientConfig(
+                                        length_weight=RESUME_LENGTH_WEIGHT)))
     legs = [_segments(r.curves, r.segment_mask) for r in res]
     popups = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
     left = [k for k in range(len(popups)) if k not in located]
