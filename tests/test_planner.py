@@ -567,9 +567,42 @@ def test_escalation_retries_and_reports_its_level(planned, monkeypatch, tmp_path
     save_result(r, tmp_path / "result.json")
     d = json.loads((tmp_path / "result.json").read_text())
     assert d["escalation"] == {"level": 1, "label": "the defaults"}
-    # no time left: no escalation, the failing plan is reported as it is
-    r_none = plan_swarm(s, config=dataclasses.replace(weak, time_limit=0.0))
+    # no time left and no thesis construction: the failing plan as it is
+    r_none = plan_swarm(s, config=dataclasses.replace(
+        weak, time_limit=0.0, baseline_candidate=False))
     assert r_none.level == 0 and not r_none.feasible and r_none.violations
+
+
+def _objective(r, scenario, weight):
+    chord = np.array([np.linalg.norm(np.subtract(v.goal.position, v.start.position))
+                      for v in scenario.vehicles])
+    return float(np.sum(np.asarray(r.length) / chord
+                        + weight * np.asarray(r.bending_energy) * chord))
+
+
+@_PLANNED  # the shapes and settings of `planned` (the thesis' of the test above)
+def test_equal_arrival_keeps_the_thesis_construction_only_when_it_is_better(planned):
+    """The thesis construction is one more candidate for equal-arrival swarms:
+    kept where it certifies and the solver's objective (recomputed here from
+    the reported lengths and energies) is lower, or the gradient plan fails."""
+    from phjax.planning._swarm import BASELINE_LABEL
+
+    s, r0 = planned
+    t = plan_swarm(s, method="thesis", config=CFG)
+    assert t.feasible  # on this swarm it certifies: the comparison is live
+    w = float(CFG.energy_weight)
+    # the default plan keeps the gradient solve: 30.118 m against the thesis'
+    # 30.104 m, but a third less bending energy (a lower objective)
+    assert r0.level_label != BASELINE_LABEL
+    assert _objective(r0, s, w) < _objective(t, s, w)
+    # a crippled solver without escalation: the construction rescues the swarm
+    weak = dataclasses.replace(CFG, learning_rate=50.0, time_limit=0.0)
+    r = plan_swarm(s, config=weak)
+    assert r.feasible and r.level_label == BASELINE_LABEL
+    np.testing.assert_allclose(r.length, t.length, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(r.curves.control_points),
+                               np.asarray(t.curves.control_points)[:, :1], atol=1e-12)
+    _dense_check(s, r)
 
 
 def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():

@@ -47,6 +47,7 @@ _META = [
     "refine_outer_steps",
     "refine_inner_steps",
     "time_limit",
+    "baseline_candidate",
 ]
 
 
@@ -115,6 +116,10 @@ class PlanConfig:
             ``None``: no escalation (host-side, never traced). In a batch
             (:func:`~phjax.planning.plan_swarms`) the budget is per swarm: the
             batch's solving time divided by its number of swarms.
+        baseline_candidate: for swarms with equal arrival, also build the
+            thesis' construction and keep it where it certifies and is shorter
+            than the gradient plan (host-side; ``PlanResult.level`` then names
+            it).
     """
 
     num_steps: int = 400
@@ -151,6 +156,7 @@ class PlanConfig:
     refine_separation_slack: float | jax.Array = 0.08
     seed: int | jax.Array = 0
     time_limit: float | None = 60.0
+    baseline_candidate: bool = True
 
     def __post_init__(self):
         if not isinstance(self.num_steps, int) or self.num_steps < 1:
@@ -188,10 +194,10 @@ class PlanConfig:
     def preset(cls, name: str, **overrides) -> PlanConfig:
         """A named configuration: ``"default"`` (the defaults), ``"fast"``
         (single segments, 2 restarts, 150 penalty steps, a shorter constrained
-        refinement and no escalation: for throughput when the scenarios are
-        easy; check ``feasible``) or ``"smoke"`` (30 penalty steps, one
-        restart, no refinement or escalation: a quick run of a script's
-        plumbing, not for results).
+        refinement, no escalation and no thesis construction: for throughput
+        when the scenarios are easy; check ``feasible``) or ``"smoke"`` (30
+        penalty steps, one restart, no refinement, escalation or thesis
+        construction: a quick run of a script's plumbing, not for results).
 
         Raises:
             ValueError: for an unknown name.
@@ -205,6 +211,7 @@ class PlanConfig:
                 refine_outer_steps=6,
                 refine_inner_steps=25,
                 time_limit=None,
+                baseline_candidate=False,
             ),
             "smoke": dict(
                 num_steps=30,
@@ -212,6 +219,7 @@ class PlanConfig:
                 max_segments=1,
                 refine_outer_steps=0,
                 time_limit=None,
+                baseline_candidate=False,
             ),
         }
         if name not in presets:

@@ -458,7 +458,8 @@ def _plan_arrays(
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
     dtype = prob.start.dtype
     # max_segments is passed as k_max: strip it so that stage 1 compiles once
-    cfg = dataclasses.replace(config, max_segments=None, time_limit=None).data(dtype)
+    cfg = dataclasses.replace(config, max_segments=None, time_limit=None,
+                              baseline_candidate=True).data(dtype)
     nb = prob.start.shape[0]
     ndev = _num_devices(devices)
     n_pad = (-nb) % ndev
@@ -653,7 +654,8 @@ def _certify_batch(cp, pre, segm, prob, cfg_r, devices=None):
 
 def _certificate_config(config: PlanConfig, dtype, devices=None):
     """The certificate's settings (every level's: level 0's compile)."""
-    cfg = dataclasses.replace(config, max_segments=None, time_limit=None)
+    cfg = dataclasses.replace(config, max_segments=None, time_limit=None,
+                              baseline_candidate=True)
     return _replicate(cfg.data(dtype), devices)
 
 
@@ -800,7 +802,8 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
     level = np.zeros(nb, np.int32)
     limit = config.time_limit
     if method != "gradient" or limit is None:
-        return dict(out, level=level, levels=[levels[0][0]])
+        out = dict(out, level=level, levels=[levels[0][0]])
+        return _with_baseline(out, prob, config, progress)
     for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
         feas = np.asarray(out["certificate"].feasible)
         todo = np.flatnonzero(~feas)
@@ -833,7 +836,78 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         out["iterations"] += new["iterations"]
         for key in out["timing"]:
             out["timing"][key] += new["timing"][key]
-    return dict(out, level=level, levels=[lv[0] for lv in levels])
+    out = dict(out, level=level, levels=[lv[0] for lv in levels])
+    return _with_baseline(out, prob, config, progress)
+
+
+#: ``levels`` label of a swarm whose kept plan is the thesis construction.
+BASELINE_LABEL = "thesis construction (certified, lower objective)"
+
+
+def _swarm_costs(out: dict, prob, rows, config: PlanConfig) -> np.ndarray:
+    """The solver's objective ``Σ L/chord + energy_weight Σ E chord`` of the
+    swarms ``rows`` of a padded NumPy result (its own rows ``0..len(rows)``)."""
+    from .. import PHQuintic, bending_energy
+
+    n = len(rows)
+    cp = np.asarray(out["curves"].control_points)[:n]
+    pre = np.asarray(out["curves"].preimage)[:n]
+    segm = np.asarray(out["segment_mask"])[:n]
+    energy = np.asarray(bending_energy(PHQuintic(jnp.asarray(cp), jnp.asarray(pre))))
+    energy = np.sum(np.where(segm, energy, 0.0), -1)
+    start, goal = np.asarray(prob.start)[rows], np.asarray(prob.goal)[rows]
+    chord = np.maximum(np.linalg.norm(goal - start, axis=-1), 1e-9)
+    length = np.asarray(out["certificate"].length)[:n]
+    mask = np.asarray(prob.agent_mask)[rows]
+    cost = length / chord + float(config.energy_weight) * energy * chord
+    return np.sum(np.where(mask, cost, 0.0), -1)
+
+
+def _with_baseline(out: dict, prob, config: PlanConfig, progress=None) -> dict:
+    """Equal-arrival swarms of a gradient plan: also build the thesis' own
+    construction (:mod:`._thesis`, one PH quintic per vehicle, lengths matched
+    by its iteration) and keep it where the certificate passes it and its
+    solver objective (length over chord plus the energy term, the gradient
+    solve's own) is lower, or the gradient plan is not certified. The
+    gradient solve's local optimum can lose to it (thesis-3d: 88.32 m against
+    84.36 m); as one more candidate it costs one batched solve and
+    certificate (``PlanConfig.baseline_candidate`` False: skipped)."""
+    if not config.baseline_candidate:
+        return out
+    eq = np.asarray(prob.equal_length) & (np.asarray(prob.agent_mask).sum(-1) > 1)
+    rows = np.flatnonzero(eq)
+    if rows.size == 0:
+        return out
+    say = progress or (lambda msg: None)
+    say(f"  thesis construction as a candidate for {rows.size} equal-arrival swarm(s)")
+    new = _plan_arrays(prob, "thesis", config, 1, progress=progress)
+    take = lambda x: x[rows]  # noqa: E731
+    new = dict(new, curves=jax.tree_util.tree_map(take, new["curves"]),
+               segment_mask=new["segment_mask"][rows],
+               certificate=jax.tree_util.tree_map(take, new["certificate"]))
+    k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
+    out, new = _padded_segments(out, k), _padded_segments(new, k)
+    old_rows = dict(out, curves=jax.tree_util.tree_map(take, out["curves"]),
+                    segment_mask=out["segment_mask"][rows],
+                    certificate=jax.tree_util.tree_map(take, out["certificate"]))
+    c_old = _swarm_costs(old_rows, prob, rows, config)
+    c_new = _swarm_costs(new, prob, rows, config)
+    f_old = np.asarray(out["certificate"].feasible)[rows]
+    f_new = np.asarray(new["certificate"].feasible)
+    better = f_new & (~f_old | (c_new < c_old * (1 - 1e-9)))
+    for f in ("control_points", "preimage"):
+        getattr(out["curves"], f)[rows[better]] = getattr(new["curves"], f)[better]
+    out["segment_mask"][rows[better]] = new["segment_mask"][better]
+    for f in (fl.name for fl in dataclasses.fields(Certificate)):
+        getattr(out["certificate"], f)[rows[better]] = getattr(
+            new["certificate"], f)[better]
+    if better.any():
+        level = np.array(out["level"])
+        level[rows[better]] = len(out["levels"])
+        out = dict(out, level=level, levels=[*out["levels"], BASELINE_LABEL])
+    for key in out["timing"]:
+        out["timing"][key] += new["timing"][key]
+    return out
 
 
 def _first_rows(out: dict, n: int) -> dict:
