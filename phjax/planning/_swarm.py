@@ -801,7 +801,9 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
     say(_progress_line(out, t0))
     level = np.zeros(nb, np.int32)
     limit = config.time_limit
-    if method != "gradient" or limit is None:
+    if method != "gradient":
+        return dict(out, level=level, levels=[levels[0][0]])
+    if limit is None:
         out = dict(out, level=level, levels=[levels[0][0]])
         return _with_baseline(out, prob, config, progress)
     for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
