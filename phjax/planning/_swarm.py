@@ -848,18 +848,17 @@ BASELINE_LABEL = "thesis construction (certified, lower objective)"
 
 def _swarm_costs(out: dict, prob, rows, config: PlanConfig) -> np.ndarray:
     """The solver's objective ``Σ L/chord + energy_weight Σ E chord`` of the
-    swarms ``rows`` of a padded NumPy result (its own rows ``0..len(rows)``)."""
+    swarms ``rows`` of ``prob``, given ``out`` holding just those swarms."""
     from .. import PHQuintic, bending_energy
 
-    n = len(rows)
-    cp = np.asarray(out["curves"].control_points)[:n]
-    pre = np.asarray(out["curves"].preimage)[:n]
-    segm = np.asarray(out["segment_mask"])[:n]
+    cp = np.asarray(out["curves"].control_points)
+    pre = np.asarray(out["curves"].preimage)
+    segm = np.asarray(out["segment_mask"])
     energy = np.asarray(bending_energy(PHQuintic(jnp.asarray(cp), jnp.asarray(pre))))
     energy = np.sum(np.where(segm, energy, 0.0), -1)
     start, goal = np.asarray(prob.start)[rows], np.asarray(prob.goal)[rows]
     chord = np.maximum(np.linalg.norm(goal - start, axis=-1), 1e-9)
-    length = np.asarray(out["certificate"].length)[:n]
+    length = np.asarray(out["certificate"].length)
     mask = np.asarray(prob.agent_mask)[rows]
     cost = length / chord + float(config.energy_weight) * energy * chord
     return np.sum(np.where(mask, cost, 0.0), -1)
@@ -882,17 +881,10 @@ def _with_baseline(out: dict, prob, config: PlanConfig, progress=None) -> dict:
         return out
     say = progress or (lambda msg: None)
     say(f"  thesis construction as a candidate for {rows.size} equal-arrival swarm(s)")
-    new = _plan_arrays(prob, "thesis", config, 1, progress=progress)
-    take = lambda x: x[rows]  # noqa: E731
-    new = dict(new, curves=jax.tree_util.tree_map(take, new["curves"]),
-               segment_mask=new["segment_mask"][rows],
-               certificate=jax.tree_util.tree_map(take, new["certificate"]))
+    new = _take_rows(_plan_arrays(prob, "thesis", config, 1, progress=progress), rows)
     k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
     out, new = _padded_segments(out, k), _padded_segments(new, k)
-    old_rows = dict(out, curves=jax.tree_util.tree_map(take, out["curves"]),
-                    segment_mask=out["segment_mask"][rows],
-                    certificate=jax.tree_util.tree_map(take, out["certificate"]))
-    c_old = _swarm_costs(old_rows, prob, rows, config)
+    c_old = _swarm_costs(_take_rows(out, rows), prob, rows, config)
     c_new = _swarm_costs(new, prob, rows, config)
     f_old = np.asarray(out["certificate"].feasible)[rows]
     f_new = np.asarray(new["certificate"].feasible)
@@ -912,15 +904,20 @@ def _with_baseline(out: dict, prob, config: PlanConfig, progress=None) -> dict:
     return out
 
 
-def _first_rows(out: dict, n: int) -> dict:
-    """``_plan_arrays``' result for its first ``n`` swarms."""
-    cut = lambda x: x[:n]  # noqa: E731
+def _take_rows(out: dict, rows) -> dict:
+    """``_plan_arrays``' result for the swarms ``rows`` (indices or a slice)."""
+    cut = lambda x: x[rows]  # noqa: E731
     return dict(
         out,
         curves=jax.tree_util.tree_map(cut, out["curves"]),
-        segment_mask=out["segment_mask"][:n],
+        segment_mask=out["segment_mask"][rows],
         certificate=jax.tree_util.tree_map(cut, out["certificate"]),
     )
+
+
+def _first_rows(out: dict, n: int) -> dict:
+    """``_plan_arrays``' result for its first ``n`` swarms."""
+    return _take_rows(out, slice(0, n))
 
 
 def _progress_line(out: dict, t0: float) -> str:
