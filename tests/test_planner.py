@@ -452,7 +452,9 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
     """Pose pairs whose best single segment is far above the Dubins bound are
     re-planned as chains: certified, C¹ and G² at the joints under an
     independent NumPy check, within the curvature bound on a dense grid, never
-    shorter than the Dubins lower bound, and shorter than the single segment."""
+    shorter than the Dubins lower bound, and shorter than the best single
+    segment (a brute-force search over both derivative magnitudes and the four
+    interpolants, within the bound on a dense grid)."""
     from phjax.planning._dubins import dubins_shortest_path
 
     pairs = [  # (x, y, heading deg) start and goal; 100 m apart: no interaction
@@ -472,7 +474,6 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
     )
     cfg = dataclasses.replace(CFG, max_segments=3, energy_weight=0.0)
     r = plan_swarm(scen, config=cfg)
-    r1 = plan_swarm(scen, config=dataclasses.replace(cfg, max_segments=1))
     rad = np.radians
     lower = np.asarray(
         dubins_shortest_path(
@@ -483,7 +484,8 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
     )
     assert r.feasible, r.violations
     assert np.all(lower <= r.length)
-    assert np.sum(r.length) < 0.97 * np.sum(r1.length)
+    single = [_best_single_segment(a, b, 1 / 3) for a, b in pairs]
+    assert np.all(r.length < 0.97 * np.asarray(single)), (r.length, single)
     t = np.linspace(0.0, 1.0, 20001)
     cps_all = np.asarray(r.curves.control_points)
     assert r.segment_mask.sum() > len(pairs)  # chains were used
@@ -500,6 +502,38 @@ def test_chains_are_curvature_continuous_and_beat_single_segments():
             )
             jump = _np_signed_curvature(cp, 0.0) - _np_signed_curvature(prev, 1.0)
             assert abs(jump) <= 1e-6 / 3
+
+
+def _best_single_segment(a, b, kmax, n=64):
+    """Brute force, NumPy on the engine's interpolants: the shortest of the
+    four planar PH quintics over an ``n x n`` grid of derivative magnitudes
+    (0.1 to 10 chords) within ``kmax`` on 801 samples."""
+    import phjax
+
+    p0, p1 = np.asarray(a[:2]), np.asarray(b[:2])
+    chord = np.linalg.norm(p1 - p0)
+    g0, g1 = (x.ravel() * chord for x in np.meshgrid(*[np.geomspace(0.1, 10, n)] * 2))
+    u = lambda h: np.array([np.cos(np.radians(h)), np.sin(np.radians(h))])  # noqa: E731
+    c = phjax.planar_hermite(p0, g0[:, None] * u(a[2]), p1, g1[:, None] * u(b[2]))
+    cps = np.asarray(c.control_points)  # (4, n*n, 6, 2)
+    t = np.linspace(0.0, 1.0, 801)
+    kap = np.stack([np.abs(_np_signed_curvature_batch(cp, t)).max(-1) for cp in cps])
+    length = np.asarray(phjax.arc_length(c))
+    return float(np.min(np.where(kap <= kmax, length, np.inf)))
+
+
+def _np_signed_curvature_batch(cp, t):
+    """``(M, 6, 2)`` control points -> ``(M, len(t))`` signed curvature."""
+    b1 = np.stack([comb(4, k) * (1 - t) ** (4 - k) * t**k for k in range(5)], -1)
+    b2 = np.stack([comb(3, k) * (1 - t) ** (3 - k) * t**k for k in range(4)], -1)
+    h1 = 5 * np.diff(cp, axis=-2)  # (M, 5, 2)
+    h2 = 4 * np.diff(h1, axis=-2)
+    m = cp.shape[0]
+    # one matrix product each: (T, k) @ (k, M*2)
+    d1 = (b1 @ h1.transpose(1, 0, 2).reshape(5, -1)).reshape(-1, m, 2)
+    d2 = (b2 @ h2.transpose(1, 0, 2).reshape(4, -1)).reshape(-1, m, 2)
+    cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
+    return (cross / np.linalg.norm(d1, axis=-1) ** 3).T
 
 
 def _solver_gradient(params, prob, cfg):
