@@ -639,6 +639,53 @@ def test_equal_arrival_keeps_the_thesis_construction_only_when_it_is_better(plan
     _dense_check(s, r)
 
 
+def test_split_swarms_and_the_thesis_construction_share_one_level_numbering(
+    monkeypatch,
+):
+    """A batch mixing a swarm split by independence detection with an
+    equal-arrival swarm whose kept plan is the thesis construction: each
+    swarm's level label is the one its plan came from. (Each planning call
+    numbers its own levels, the construction after the ladder it climbed; the
+    batch once read that index against its own ladder: an IndexError, or the
+    wrong label.) The solver is replaced by straight placeholders: this is the
+    bookkeeping, the certificate is real."""
+    from phjax.planning import _independence, _swarm
+    from phjax.planning._swarm import BASELINE_LABEL
+
+    ladder = [lv[0] for lv in _swarm._escalation_levels(CFG, 1)]
+
+    def fake(prob, method, config, k_max, progress=None):
+        agent = np.asarray(prob.agent_mask)
+        eq = np.asarray(prob.equal_length) & (agent.sum(-1) > 1)
+        segm = np.broadcast_to(agent[..., None], agent.shape + (1,)).copy()
+        return dict(
+            curves=_independence._straight(prob, agent.shape + (1,)),
+            segment_mask=segm,
+            certificate=None,
+            iterations=0,
+            timing={"compile": 0.0, "solve": 0.0},
+            level=np.where(eq, len(ladder), 0).astype(np.int32),
+            levels=[*ladder, BASELINE_LABEL],
+        )
+
+    monkeypatch.setattr(_swarm, "_plan_escalating", fake)
+    free = ScenarioOptions(equal_length=False, max_segments=1)
+    split = Scenario(
+        "apart",
+        2,
+        (
+            _vehicle("A", (0.0, 0.0), 90.0, (0.0, 30.0), 90.0),
+            _vehicle("B", (500.0, 0.0), 90.0, (500.0, 30.0), 90.0),
+        ),
+        (),
+        free,
+    )
+    together = Scenario("eq", 2, _scenario().vehicles, (), ScenarioOptions(max_segments=1))
+    r_eq, r_split = plan_swarms([together, split], config=CFG)
+    assert r_eq.level_label == BASELINE_LABEL
+    assert r_split.level_label == "default"
+
+
 def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():
     """Independence: a vehicle's plan does not depend on vehicles that cannot
     interact with it (no equal arrival, far apart)."""

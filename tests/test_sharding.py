@@ -29,12 +29,12 @@ SCRIPT = textwrap.dedent(
         for i in range(3)
     ]
     prob = stack_problems(scen)
-    # sharding of the swarm axis; the per-swarm constrained refinement has no
-    # cross-swarm communication, so it is left out to keep the compile short
-    cfg = PlanConfig(num_steps=20, num_restarts=2, max_segments=1,
-                     refine_outer_steps=0)
-    two = plan_problems(prob, config=cfg)
-    one = plan_problems(prob, config=cfg, devices=jax.devices()[:1])
+    # the swarm axis sharded (3 swarms padded to 4), through the planner's
+    # compiled pipeline: the thesis' construction and the certificate (the
+    # gradient solver shards the same way; its compile would triple the run)
+    cfg = PlanConfig(max_segments=1)
+    two = plan_problems(prob, method="thesis", config=cfg)
+    one = plan_problems(prob, method="thesis", config=cfg, devices=jax.devices()[:1])
     a = np.asarray(two["curves"].control_points)
     b = np.asarray(one["curves"].control_points)
     assert a.shape == b.shape == (3, 2, 1, 6, 2), a.shape

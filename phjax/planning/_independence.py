@@ -124,6 +124,7 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
     """
     from .. import PHQuintic
     from ._swarm import (
+        BASELINE_LABEL,
         _certificate_config,
         _certify_batch,
         _escalation_levels,
@@ -168,7 +169,10 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
             for key in spent:
                 spent[key] += out["timing"][key]
             for r, (b, ix) in enumerate(its):
-                plans[(b, tuple(ix))] = (out, r, int(out["level"][r]))
+                # the label, not the index: each call numbers its own levels
+                # (the thesis construction comes after the ladder it climbed)
+                label = out["levels"][int(out["level"][r])]
+                plans[(b, tuple(ix))] = (out, r, label)
 
     def assemble():
         """Every swarm from its groups' plans, at the batch's agent capacity
@@ -223,7 +227,13 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
             " planned together"
         )
         plan(merged)
-    level = [max(plans[(b, tuple(g))][2] for g in groups[b]) for b in range(nb)]
+    # one numbering for the batch: the ladder, then the thesis construction
+    levels = [lv[0] for lv in _escalation_levels(config, k_max)]
+    used = {plans[(b, tuple(g))][2] for b in range(nb) for g in groups[b]}
+    if BASELINE_LABEL in used:
+        levels.append(BASELINE_LABEL)
+    index = {label: i for i, label in enumerate(levels)}
+    level = [max(index[plans[(b, tuple(g))][2]] for g in groups[b]) for b in range(nb)]
     return dict(
         curves=PHQuintic(cp, pre),
         segment_mask=segm,
@@ -231,5 +241,5 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
         iterations=iterations,
         timing=spent,
         level=np.asarray(level, np.int32),
-        levels=[lv[0] for lv in _escalation_levels(config, k_max)],
+        levels=levels,
     )
