@@ -66,6 +66,7 @@ the same certifier.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
@@ -92,7 +93,15 @@ __all__ = [
 ]
 
 
-_COMPILED: dict = {}  # compile cache keyed by shapes/dtypes/static settings
+#: compiled programs keyed by shapes/dtypes/static settings, least recently
+#: used first. Bounded: each executable keeps its machine code mapped (a large
+#: solver ~2-5 thousand memory maps), and a long process that kept every one
+#: (a batch of random swarms, many shapes and escalation levels) reached the
+#: kernel's default limit of 65,530 maps: XLA then failed with "LLVM
+#: compilation error: Cannot allocate memory" with 15 GB free. An evicted
+#: program comes back from the persistent cache.
+_COMPILED: collections.OrderedDict = collections.OrderedDict()
+_COMPILED_MAX = 12
 
 
 def _compiled(name, fn_factory, args, on_compile=None):
@@ -111,15 +120,16 @@ def _compiled(name, fn_factory, args, on_compile=None):
     )
     hit = _COMPILED.get(key)
     if hit is not None:
+        _COMPILED.move_to_end(key)
         return hit, 0.0
     if on_compile is not None:
         on_compile()
     t0 = time.perf_counter()
     exe = compile_cached(name, fn_factory(), args)
     dt = time.perf_counter() - t0
-    if len(_COMPILED) > 32:
-        _COMPILED.clear()
     _COMPILED[key] = exe
+    while len(_COMPILED) > _COMPILED_MAX:
+        _COMPILED.popitem(last=False)
     return exe, dt
 
 
