@@ -143,9 +143,10 @@ def bernstein_product(a: jax.Array, b: jax.Array, op=None) -> jax.Array:
     op = (lambda x, y: x * y) if op is None else op
     m = a.shape[-2] - 1
     n = b.shape[-2] - 1
-    # every op(a_i, b_j) at once, then each e_k summed over i in ascending
-    # order as written (bitwise the term-by-term sum: zero-weight padding adds
-    # exact zeros); few traced ops, for this sits inside every solver's objective
+    # every op(a_i, b_j) at once, then each e_k summed over ascending i (the
+    # zero-weight padding adds exact zeros; XLA may still fuse it differently
+    # from term-by-term code: ulp-level differences); few traced ops, for this
+    # sits inside every solver's objective
     terms = op(a[..., :, None, :], b[..., None, :, :])  # (*B, m+1, n+1, d)
     return _diagonal_sums(terms, m, n, _product_weights(m, n), -3)
 
