@@ -7,7 +7,6 @@ Parameters ``t`` of shape ``(M,)`` are shared by the whole batch.
 
 from __future__ import annotations
 
-import functools
 from math import comb
 
 import jax
@@ -143,50 +142,13 @@ def bernstein_product(a: jax.Array, b: jax.Array, op=None) -> jax.Array:
     op = (lambda x, y: x * y) if op is None else op
     m = a.shape[-2] - 1
     n = b.shape[-2] - 1
-    # every op(a_i, b_j) at once, then each e_k summed over ascending i (the
-    # zero-weight padding adds exact zeros; XLA may still fuse it differently
-    # from term-by-term code: ulp-level differences); few traced ops, for this
-    # sits inside every solver's objective
-    terms = op(a[..., :, None, :], b[..., None, :, :])  # (*B, m+1, n+1, d)
-    return _diagonal_sums(terms, m, n, _product_weights(m, n), -3)
-
-
-def _diagonal_sums(terms, m, n, weights, axis):
-    """``sum_{i+j=k} w_ij terms[i, j]`` for ``k = 0..m+n``, the ``(i, j)`` axes
-    at ``axis, axis+1``; ascending ``i``."""
-    ii, jj, ww = _diagonals(m, n, weights)
-    tail = (slice(None),) * (-axis - 2)
-    g = terms[(Ellipsis, ii, jj) + tail]  # (*B, m+n+1, slots, ...)
-    w = jnp.asarray(ww, dtype=terms.dtype).reshape(ww.shape + (1,) * (-axis - 2))
-    g = g * w
-    out = g[(Ellipsis, slice(None), 0) + tail]
-    for s in range(1, ii.shape[1]):
-        out = out + g[(Ellipsis, slice(None), s) + tail]
-    return out
-
-
-@functools.lru_cache(maxsize=None)
-def _diagonals(m, n, weights):
-    """Static ``(m+n+1, slots)`` index pairs and weights of each diagonal."""
-    slots = min(m, n) + 1
-    ii = np.zeros((m + n + 1, slots), np.int64)
-    jj = np.zeros_like(ii)
-    ww = np.zeros(ii.shape)
-    w = np.asarray(weights).reshape(m + 1, n + 1)
-    for k in range(m + n + 1):
-        for s, i in enumerate(range(max(0, k - n), min(m, k) + 1)):
-            ii[k, s], jj[k, s], ww[k, s] = i, k - i, w[i, k - i]
-    return ii, jj, ww
-
-
-@functools.lru_cache(maxsize=None)
-def _product_weights(m: int, n: int) -> tuple:
-    """``C(m,i) C(n,j) / C(m+n,i+j)``, flattened ``(m+1)(n+1)`` (hashable)."""
-    return tuple(
-        comb(m, i) * comb(n, j) / comb(m + n, i + j)
-        for i in range(m + 1)
-        for j in range(n + 1)
-    )
+    terms = [None] * (m + n + 1)
+    for i in range(m + 1):
+        for j in range(n + 1):
+            w = comb(m, i) * comb(n, j) / comb(m + n, i + j)
+            term = w * op(a[..., i, :], b[..., j, :])
+            terms[i + j] = term if terms[i + j] is None else terms[i + j] + term
+    return jnp.stack(terms, axis=-2)
 
 
 def degree_elevate(coeffs: jax.Array, times: int = 1) -> jax.Array:
@@ -206,8 +168,12 @@ def poly_mul(a: jax.Array, b: jax.Array) -> jax.Array:
     """Product of power-basis polynomials on the last axis: ``(..., m+1) x (..., n+1)``."""
     m = a.shape[-1] - 1
     n = b.shape[-1] - 1
-    ones = (1.0,) * ((m + 1) * (n + 1))
-    return _diagonal_sums(a[..., :, None] * b[..., None, :], m, n, ones, -2)
+    out = [None] * (m + n + 1)
+    for i in range(m + 1):
+        for j in range(n + 1):
+            term = a[..., i] * b[..., j]
+            out[i + j] = term if out[i + j] is None else out[i + j] + term
+    return jnp.stack(out, axis=-1)
 
 
 def poly_der(a: jax.Array) -> jax.Array:

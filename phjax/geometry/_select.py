@@ -15,8 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._validate import is_concrete
-from ._bernstein import bernstein_product
-from ._curve import PHQuintic, check_curve, speed_coefficients
+from ._curve import PHQuintic, check_curve
 from ._differential import _rotation_index_jit, energy_fixed
 from ._hermite import spatial_preimage_for_angles
 
@@ -72,13 +71,6 @@ def select_min_energy(
 def _select_jit(curves, criterion):
     if criterion == "energy":
         score = energy_fixed(curves.preimage, RANKING_NODES)
-        # near-ties go to the most uniform speed, 1e-9 relative (straight
-        # data: every candidate is the segment, all but one with a vanishing
-        # speed inside, where the energy is 0/0 and the rule sees only round-off)
-        sigma = speed_coefficients(curves.preimage)[..., None]  # (C, *B, 5, 1)
-        length = jnp.mean(sigma[..., 0], axis=-1)
-        spread = jnp.mean(bernstein_product(sigma, sigma)[..., 0], axis=-1)
-        score = score + 1e-9 * (spread / length**2 - 1.0) / length
     else:
         score = _rotation_index_jit(curves)
     idx = jnp.argmin(score, axis=0)
