@@ -1,5 +1,7 @@
 """Planner costs and chains against independent formulas and closed forms."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -261,6 +263,52 @@ def test_chain_is_c1_through_intermediate_poses(dim):
         np.testing.assert_allclose(u0, sdir, atol=1e-12)
         np.testing.assert_allclose(u1, gdir, atol=1e-10)
 
+
+
+def _rotate(x, a):
+    c, s = np.cos(a), np.sin(a)
+    return np.asarray(x) @ np.array([[c, s], [-s, c]])
+
+
+@_CHAIN
+def test_planar_chain_is_continuous_in_the_node_heading_and_rotation_covariant():
+    """For a fixed branch label a planar chain is a continuous function of its
+    parameters: across a node heading of ±π (where the principal root of the
+    node's direction jumps) and under any rotation of the whole problem (the
+    root of c is taken relative to the segment's start, not the world's -x
+    axis). The middle segment of a 3-segment chain joins two intermediate
+    nodes only, so rotating the problem by a rotates it exactly, for every a."""
+    start, goal = np.zeros(2), np.array([20.0, 20.0])
+    sdir, gdir = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    p = _random_chain_params(2, 21)
+
+    def build(p, start, sdir, goal, gdir, branch):
+        return _build_chain(
+            p, *(jnp.asarray(x) for x in (start, sdir, goal, gdir)), jnp.asarray(3),
+            jnp.asarray(branch, dtype=jnp.int32),
+        )[0].control_points
+
+    _, branch = _build_chain(
+        p, *(jnp.asarray(x) for x in (start, sdir, goal, gdir)), jnp.asarray(3)
+    )
+    # across heading ±π of node 1, branch labels fixed: an O(eps) change
+    eps = 1e-7
+    cps = [
+        build(dataclasses.replace(p, node_angles=p.node_angles.at[0, 0].set(h)),
+              start, sdir, goal, gdir, branch)
+        for h in (np.pi - eps, np.pi + eps)
+    ]
+    np.testing.assert_allclose(cps[0], cps[1], atol=1e-4)
+    base = np.asarray(build(p, start, sdir, goal, gdir, branch))
+    for a in np.linspace(0.0, 2 * np.pi, 24, endpoint=False):
+        q = dataclasses.replace(
+            p,
+            node_position=jnp.asarray(_rotate(p.node_position, a)),
+            node_angles=p.node_angles + a,
+        )
+        cp = np.asarray(build(q, _rotate(start, a), _rotate(sdir, a),
+                              _rotate(goal, a), _rotate(gdir, a), branch))
+        np.testing.assert_allclose(cp[1], _rotate(base[1], a), atol=1e-9)
 
 def _np_curvature_vector(cp, t):
     """NumPy oracle: curvature vector (3D) / signed curvature (2D) of a Bézier."""

@@ -686,6 +686,98 @@ def test_split_swarms_and_the_thesis_construction_share_one_level_numbering(
     assert r_split.level_label == "default"
 
 
+
+def _fake_certificates(lengths, feasible):
+    """Certificates ``(N, 1 vehicle, 1 segment)`` with the given lengths and
+    feasibility (margins 1 or -1): the escalation's bookkeeping reads no more."""
+    from phjax.planning._certify import Certificate
+
+    n = len(lengths)
+    length = np.asarray(lengths, float).reshape(n, 1)
+    ok = np.asarray(feasible, bool)
+    m = np.where(ok, 1.0, -1.0)[:, None]
+    one = np.ones((n, 1))
+    return Certificate(
+        segment_max_curvature=0.1 * one[..., None],
+        segment_max_torsion=0.0 * one[..., None],
+        segment_length=length[..., None],
+        length=length,
+        min_clearance=np.full((n, 1), np.inf),
+        clearance_margin=m.copy(),
+        pair_min_distance=np.full((n, 1, 1), np.inf),
+        pair_margin=np.full((n, 1, 1), np.inf),
+        flight_time=length / 15.0,
+        arrival_residual=0.0 * one,
+        curvature_margin=m.copy(),
+        torsion_margin=np.full((n, 1), np.inf),
+        curvature_jump=0.0 * one,
+        continuity_margin=np.full((n, 1), np.inf),
+        margins=np.concatenate([m, np.full((n, 1), np.inf), m, m, 0.0 * m], 1),
+        feasible=ok,
+    )
+
+
+def test_certified_swarm_far_above_its_dubins_bound_is_replanned_at_level_1(
+    monkeypatch,
+):
+    """Escalation also re-plans, at the ladder's first level, a certified
+    planar swarm with a vehicle longer than ``retry_ratio`` times its Dubins
+    bound, and keeps the shorter certified plan; a swarm near its bound is not
+    re-planned, and a longer re-plan is not kept. The solver is replaced by a
+    stand-in whose lengths depend on the level's seed (the bookkeeping; the
+    Dubins bounds are real)."""
+    from phjax.planning import _independence, _swarm
+
+    # three straight 60 m pairs (Dubins bound 60 m), no equal arrival
+    free = ScenarioOptions(equal_length=False, max_segments=1)
+    scen = [
+        Scenario(f"s{i}", 2, (_vehicle("A", (0.0, 0.0), 90.0, (0.0, 60.0), 90.0),),
+                 (), free)
+        for i in range(3)
+    ]
+    prob = _swarm._as_problems(scen, None)[0]
+    base = PlanConfig(max_segments=1)
+    # level 0: 1.3x, 1.05x, 1.3x the bound; level 1: 1.02x, 1.01x, 1.4x
+    table = {base.seed: (78.0, 63.0, 78.0), base.seed + 1: (61.2, 60.6, 84.0)}
+    calls = []
+
+    def fake(prob, method, config, k_max, devices=None, progress=None):
+        start = np.asarray(prob.start)
+        row = np.round(start[:, 0, 0]).astype(int)  # the swarm index, see below
+        calls.append((int(config.seed), row.tolist()))
+        lengths = [table[int(config.seed)][r] for r in row]
+        nb = start.shape[0]
+        return dict(
+            curves=_independence._straight(prob, (nb, 1, 1)),
+            segment_mask=np.ones((nb, 1, 1), bool),
+            certificate=_fake_certificates(lengths, [True] * nb),
+            iterations=0,
+            timing={"compile": 0.0, "solve": 0.0},
+        )
+
+    # tell the swarms apart by a start offset the stand-in reads back (the
+    # Dubins bound is translation invariant)
+    prob = dataclasses.replace(
+        prob,
+        start=prob.start.at[:, 0, 0].add(jnp.arange(3.0)),
+        goal=prob.goal.at[:, 0, 0].add(jnp.arange(3.0)),
+    )
+    monkeypatch.setattr(_swarm, "_plan_arrays", fake)
+    out = _swarm._plan_escalating(prob, "gradient", base, 1)
+    # level 0 for all three, then level 1 for swarms 0 and 2 only (padded to
+    # the batch size by repeating swarm 0), nothing beyond
+    assert calls[0] == (base.seed, [0, 1, 2])
+    assert calls[1][0] == base.seed + 1 and set(calls[1][1]) == {0, 2}
+    assert len(calls) == 2
+    np.testing.assert_array_equal(np.asarray(out["certificate"].length)[:, 0],
+                                  [61.2, 63.0, 78.0])
+    assert out["level"].tolist() == [1, 0, 0]
+    # retry_ratio None: only uncertified swarms escalate
+    calls.clear()
+    out = _swarm._plan_escalating(
+        prob, "gradient", dataclasses.replace(base, retry_ratio=None), 1)
+    assert len(calls) == 1 and out["level"].tolist() == [0, 0, 0]
+
 def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():
     """Independence: a vehicle's plan does not depend on vehicles that cannot
     interact with it (no equal arrival, far apart)."""

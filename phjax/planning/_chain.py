@@ -39,6 +39,7 @@ __all__ = [
     "angles_of_direction",
     "segment_mask",
     "segment_endpoints",
+    "segment_roots",
 ]
 
 
@@ -204,39 +205,111 @@ def build_chain(
     )
     k_max = params.max_segments
     if start.shape[-1] == 2:
+        roots = segment_roots(params, start_direction, goal_direction, num_segments)
         if branch is None:
             branch = min_energy_branch(
-                *(jax.lax.stop_gradient(x) for x in (p0, d0, p1, d1))
+                *(jax.lax.stop_gradient(x) for x in (p0, d0, p1, d1)),
+                roots=jax.lax.stop_gradient(roots),
             )
         s2 = jnp.where(branch < 2, 1.0, -1.0).astype(p0.dtype)
         s1 = jnp.where(branch % 2 == 0, 1.0, -1.0).astype(p0.dtype)
-        pre = planar_preimage(p0, d0, p1, d1, s1, s2)
+        pre = planar_preimage(p0, d0, p1, d1, s1, s2, roots=roots)
         return PHQuintic.from_preimage(p0, pre), branch
     ang = params.free_angles
     curves = spatial_hermite(p0, d0, p1, d1, angles=(ang[:, 0], ang[:, 1]))
     return curves, jnp.zeros((k_max,), dtype=jnp.int32)
 
 
-def planar_preimage(p0, d0, p1, d1, s1, s2) -> jax.Array:
+def planar_preimage(p0, d0, p1, d1, s1, s2, roots=None) -> jax.Array:
     """Preimage ``(*B, 3, 2)`` of the planar Hermite interpolant with root signs
-    ``s1`` (on the square root in ``w1``) and ``s2`` (on ``w2``), SPEC_PH §4.2;
-    branch ``b`` of :func:`phjax.planar_hermite` has ``s2 = +1`` for ``b < 2`` and
-    ``s1 = +1`` for even ``b``. One candidate only (a small graph to differentiate).
+    ``s1`` (on the square root in ``w1``) and ``s2`` (on ``w2``), SPEC_PH §4.2.
+    One candidate only (a small graph to differentiate).
+
+    The square roots are chosen so that the preimage is a continuous function
+    of the data wherever the optimiser moves it (the principal root jumps
+    where its argument crosses the negative real axis, and the interpolant of
+    a fixed ``(s1, s2)`` then jumps to another of the four: an optimiser or a
+    Newton projection stalls against that wall):
+
+    * ``w0``, ``w2``: ``sqrt|d| u`` with ``roots = (u0, u1)`` ``(*B, 2)`` unit
+      roots of the end directions (:func:`segment_roots`: half angles of the
+      chain's node headings, continuous in the heading); ``None``: principal
+      roots of ``d0``, ``d1`` (fixed data);
+    * the root of ``c = 120 Δp - 15 (d0 + d1) + 10 w0 w2`` is taken relative to
+      the unit root ``u`` of ``w0 + w2``: ``u sqrt(c / u^2)``, whose cut is
+      fixed to the segment (where ``c / (w0 + w2)^2`` is negative: end
+      derivatives several chords long), not to the world's ``-x`` axis, so
+      rotating the problem rotates the solution.
+
+    ``(s1, s2) = (+1, +1)`` is the interpolant that tends to the straight
+    segment for aligned data; the labels of the four are relative to these
+    roots (the chain's :func:`min_energy_branch` uses the same).
     """
     from ..geometry._curve import _cmul
     from ..geometry._hermite import csqrt
 
-    w0 = csqrt(d0)
-    w2 = s2[..., None] * csqrt(d1)
+    if roots is None:
+        w0, r2 = csqrt(d0), csqrt(d1)
+    else:
+        w0 = jnp.sqrt(safe_norm(d0))[..., None] * roots[0]
+        r2 = jnp.sqrt(safe_norm(d1))[..., None] * roots[1]
+    w2 = s2[..., None] * r2
     c = 120 * (p1 - p0) - 15 * (d0 + d1) + 10 * _cmul(w0, w2)
-    w1 = -0.75 * (w0 + w2) + 0.25 * s1[..., None] * csqrt(c)
+    # the root of c relative to the unit root of w0 + w2 (the preimage of the
+    # mean end direction; w0 where that vanishes): for aligned data
+    # c / (w0 + w2)^2 is positive (25 for a straight segment), and its cut
+    # (the ray where it is negative) is reached only by end derivatives of
+    # about six chords and more, where every interpolant loops
+    r = w0 + w2
+    r_norm = safe_norm(r)[..., None]
+    w0_norm = jnp.sqrt(safe_norm(d0))[..., None]
+    usable = r_norm > 1e-3 * w0_norm
+    u = jnp.where(
+        usable,
+        r / jnp.where(usable, r_norm, 1.0),
+        w0 / jnp.maximum(w0_norm, jnp.finfo(d0.dtype).tiny),
+    )
+    conj_u2 = _cmul(u, u) * jnp.asarray([1.0, -1.0], dtype=d0.dtype)
+    root_c = _cmul(u, csqrt(_cmul(c, conj_u2)))
+    w1 = -0.75 * (w0 + w2) + 0.25 * s1[..., None] * root_c
     w0, w1, w2 = jnp.broadcast_arrays(w0, w1, w2)
     return jnp.stack([w0, w1, w2], axis=-2)
 
 
-def min_energy_branch(p0, d0, p1, d1, nodes: int = 24) -> jax.Array:
-    """Index (0..3, order of :func:`phjax.planar_hermite`) of the minimum-energy
-    planar interpolant, ``(*B)`` int (fixed Gauss–Legendre energy; no gradient)."""
+def segment_roots(params: ChainParams, start_direction, goal_direction, num_segments):
+    """Unit square roots of every planar segment's end directions, ``(u0, u1)``
+    each ``(K, 2)`` (``u^2`` is the direction as a complex number).
+
+    The intermediate nodes' roots are the half angles of their headings,
+    ``(cos θ/2, sin θ/2)``: continuous in ``θ`` for every value (the principal
+    root of ``(cos θ, sin θ)`` jumps at ``θ = ±π``). A heading from
+    :func:`angles_of_direction` (in ``(-π, π]``) gives the principal root, so
+    a chain built from a curve starts on that curve's labels. The start and
+    goal use the principal roots of their (fixed) directions.
+    """
+    from ..geometry._hermite import csqrt
+
+    k_max = params.max_segments
+    n = jnp.asarray(num_segments)
+    half = 0.5 * params.node_angles[..., 0]
+    inner = jnp.concatenate(
+        [
+            csqrt(start_direction)[None],
+            jnp.stack([jnp.cos(half), jnp.sin(half)], axis=-1),
+            csqrt(goal_direction)[None],
+        ],
+        0,
+    )
+    j = jnp.arange(k_max + 1)
+    root = jnp.where((j >= n)[:, None], inner[k_max], inner[jnp.minimum(j, k_max)])
+    return root[:-1], root[1:]
+
+
+def min_energy_branch(p0, d0, p1, d1, nodes: int = 24, roots=None) -> jax.Array:
+    """Index (0..3: ``s2 = +1`` for ``b < 2``, ``s1 = +1`` for even ``b``, as in
+    :func:`planar_preimage`) of the minimum-energy
+    planar interpolant, ``(*B)`` int (fixed Gauss–Legendre energy; no gradient);
+    ``roots`` as in :func:`planar_preimage`."""
     from .. import PHQuintic
     from ._costs import bending_energy_fixed
 
@@ -244,7 +317,8 @@ def min_energy_branch(p0, d0, p1, d1, nodes: int = 24) -> jax.Array:
     shape = (4,) + (1,) * (p0.ndim - 1)
     s2 = jnp.where(b < 2, 1.0, -1.0).astype(p0.dtype).reshape(shape)
     s1 = jnp.where(b % 2 == 0, 1.0, -1.0).astype(p0.dtype).reshape(shape)
-    pre = planar_preimage(p0[None], d0[None], p1[None], d1[None], s1, s2)
+    rt = None if roots is None else tuple(r[None] for r in roots)
+    pre = planar_preimage(p0[None], d0[None], p1[None], d1[None], s1, s2, roots=rt)
     e = bending_energy_fixed(PHQuintic.from_preimage(p0[None], pre), nodes)
     e = jnp.where(jnp.isfinite(e), e, jnp.inf)
     return jnp.argmin(e, axis=0).astype(jnp.int32)

@@ -48,6 +48,7 @@ _META = [
     "refine_inner_steps",
     "time_limit",
     "baseline_candidate",
+    "retry_ratio",
 ]
 
 
@@ -120,6 +121,14 @@ class PlanConfig:
             thesis' construction and keep it where it certifies and is shorter
             than the gradient plan (host-side; ``PlanResult.level`` then names
             it).
+        retry_ratio: a certified planar swarm with a vehicle longer than
+            ``retry_ratio`` times its Dubins lower bound (with equal arrival:
+            the bound on the common flight time, ``V_i max_j D_j / V_j``) is
+            also re-planned at the ladder's first level (a new seed, the same
+            compiled solver), and the shorter certified plan kept: one
+            penalty-stage draw can certify a long detour while a short plan
+            was a small step from feasible. ``None``: only uncertified swarms
+            escalate (host-side, never traced; needs ``time_limit``).
     """
 
     num_steps: int = 400
@@ -157,6 +166,7 @@ class PlanConfig:
     seed: int | jax.Array = 0
     time_limit: float | None = 60.0
     baseline_candidate: bool = True
+    retry_ratio: float | None = 1.1
 
     def __post_init__(self):
         if not isinstance(self.num_steps, int) or self.num_steps < 1:
@@ -184,6 +194,12 @@ class PlanConfig:
         ):
             raise ValueError(
                 f"`time_limit` must be None or a number >= 0, got {self.time_limit!r}"
+            )
+        if self.retry_ratio is not None and not (
+            isinstance(self.retry_ratio, (int, float)) and self.retry_ratio >= 1
+        ):
+            raise ValueError(
+                f"`retry_ratio` must be None or a number >= 1, got {self.retry_ratio!r}"
             )
         for name in ("num_samples", "num_time_samples", "energy_nodes"):
             v = getattr(self, name)

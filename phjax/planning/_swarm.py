@@ -468,8 +468,7 @@ def _plan_arrays(
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
     dtype = prob.start.dtype
     # max_segments is passed as k_max: strip it so that stage 1 compiles once
-    cfg = dataclasses.replace(config, max_segments=None, time_limit=None,
-                              baseline_candidate=True).data(dtype)
+    cfg = _traced_config(config).data(dtype)
     nb = prob.start.shape[0]
     ndev = _num_devices(devices)
     n_pad = (-nb) % ndev
@@ -664,9 +663,15 @@ def _certify_batch(cp, pre, segm, prob, cfg_r, devices=None):
 
 def _certificate_config(config: PlanConfig, dtype, devices=None):
     """The certificate's settings (every level's: level 0's compile)."""
-    cfg = dataclasses.replace(config, max_segments=None, time_limit=None,
-                              baseline_candidate=True)
-    return _replicate(cfg.data(dtype), devices)
+    return _replicate(_traced_config(config).data(dtype), devices)
+
+
+def _traced_config(config: PlanConfig) -> PlanConfig:
+    """``config`` with its host-side fields at fixed values: they are static
+    (part of the compiled programs' keys) but never used inside them, so every
+    value shares one compile."""
+    return dataclasses.replace(config, max_segments=None, time_limit=None,
+                               baseline_candidate=True, retry_ratio=None)
 
 
 def _dummy_init(prob: SwarmProblem, n: int, k_max: int):
@@ -717,21 +722,47 @@ def _stage2_vehicles(prob, cert, nb: int, k_max: int, threshold: float):
     whole = fail & (~off.any(-1) | coupled)
     off = np.where(whole[:, None], agent, off) & fail[:, None]
     if prob.dim == 2 and np.isfinite(threshold):
-        from ._dubins import dubins_shortest_path
-
-        def pose(p, d):
-            p, d = np.asarray(p)[:nb], np.asarray(d)[:nb]
-            return np.concatenate([p, np.arctan2(d[..., 1:], d[..., :1])], -1)
-
-        lower = np.asarray(
-            dubins_shortest_path(
-                pose(prob.start, prob.start_direction),
-                pose(prob.goal, prob.goal_direction),
-                1.0 / np.asarray(prob.max_curvature)[:nb],
-            ).length
-        )
+        lower = _dubins_bounds(prob, nb)
         off |= agent & (np.asarray(c.length) > (1.0 + threshold) * lower)
     return off
+
+
+def _dubins_bounds(prob, nb: int) -> np.ndarray:
+    """``(nb, A)`` Dubins lengths of planar vehicles (the shortest path under
+    their curvature bound: a lower bound on any plan's length)."""
+    from ._dubins import dubins_shortest_path
+
+    def pose(p, d):
+        p, d = np.asarray(p)[:nb], np.asarray(d)[:nb]
+        return np.concatenate([p, np.arctan2(d[..., 1:], d[..., :1])], -1)
+
+    return np.asarray(
+        dubins_shortest_path(
+            pose(prob.start, prob.start_direction),
+            pose(prob.goal, prob.goal_direction),
+            1.0 / np.asarray(prob.max_curvature)[:nb],
+        ).length
+    )
+
+
+def _far_above_bound(prob, cert, ratio) -> np.ndarray:
+    """``(N,)`` bool: certified planar swarms with a vehicle longer than
+    ``ratio`` times its lower bound (:func:`_dubins_bounds`; with equal
+    arrival, ``V_i`` times the latest bound on a flight time)."""
+    feas = np.asarray(cert.feasible)
+    if ratio is None or prob.dim != 2 or not feas.any():
+        return np.zeros_like(feas)
+    nb = feas.shape[0]
+    agent = np.asarray(prob.agent_mask)[:nb]
+    speed = np.asarray(prob.speed)[:nb]
+    lower = _dubins_bounds(prob, nb)
+    on = agent & (speed > 0)
+    flight = np.divide(lower, speed, out=np.zeros_like(lower), where=on)
+    latest = np.max(flight, axis=-1, keepdims=True)
+    eq = (np.asarray(prob.equal_length)[:nb] & (agent.sum(-1) > 1))[:, None]
+    lower = np.where(eq, speed * latest, lower)
+    far = agent & (np.asarray(cert.length) > float(ratio) * lower)
+    return feas & far.any(-1)
 
 
 _SEGMENT_FIELDS = ("segment_max_curvature", "segment_max_torsion", "segment_length")
@@ -818,13 +849,25 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         return _with_baseline(out, prob, config, progress)
     for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
         feas = np.asarray(out["certificate"].feasible)
-        todo = np.flatnonzero(~feas)
+        # level 1 (a new seed, the same compiled solver) also re-plans the
+        # certified swarms far above their lower bound; the shorter is kept
+        far = (
+            _far_above_bound(prob, out["certificate"], config.retry_ratio)
+            if i == 1 else np.zeros_like(feas)
+        )
+        todo = np.flatnonzero(~feas | far)
         # the budget bounds solving, not compiling (a cold cache compiles
         # every new problem size once), per swarm: a batch's solves are
         # shared by its swarms
         if todo.size == 0 or out["timing"]["solve"] / nb >= limit:
             break
-        say(f"level {i} ({label}): re-planning {todo.size} uncertified swarm(s)")
+        parts = [f"{int((~feas).sum())} uncertified swarm(s)"] if (~feas).any() else []
+        if far.any():
+            parts.append(
+                f"{int(far.sum())} certified swarm(s) over {config.retry_ratio:g}x "
+                "their Dubins bound (the shorter certified plan is kept)"
+            )
+        say(f"level {i} ({label}): re-planning {' and '.join(parts)}")
         # a small batch is padded back to level 0's size (repeating a failing
         # swarm): the level then reuses level 0's compiled solver and
         # certificate wherever its settings are data (level 1), where a new
@@ -841,9 +884,13 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
         out, new = _padded_segments(out, k), _padded_segments(new, k)
         before = np.asarray(out["certificate"].feasible).copy()
+        length = np.asarray(out["certificate"].length).copy()
         cfg_r = _certificate_config(config, prob.start.dtype)
-        out = _merged(out, new, todo, prob, cfg_r, None, prefer_shorter=False)
-        changed = np.asarray(out["certificate"].feasible) != before
+        out = _merged(out, new, todo, prob, cfg_r, None, prefer_shorter=far.any())
+        cert = out["certificate"]
+        changed = (np.asarray(cert.feasible) != before) | (
+            far & np.any(np.asarray(cert.length) != length, axis=-1)
+        )
         level[todo[changed[todo]]] = i
         out["iterations"] += new["iterations"]
         for key in out["timing"]:
