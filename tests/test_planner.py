@@ -588,11 +588,29 @@ def test_escalation_retries_and_reports_its_level(planned, monkeypatch, tmp_path
 
     s, r0 = planned
     assert r0.feasible and r0.level == 0
-    # level 0 cripples the solver: huge Adam steps (the data of the defaults only,
-    # so the compiled solver of `planned` is reused); it fails certification
-    weak = dataclasses.replace(CFG, learning_rate=50.0, time_limit=60.0)
-    ladder = (("crippled", weak, 1), ("the defaults", CFG, 1))
+    # level 0 (the defaults with another seed: data, so the compiled solver and
+    # certificate of `planned` are reused) is solved for real and then
+    # reported failing (its curvature margins set to -1): a crippled solver
+    # cannot be relied on to fail; level 1 is the defaults
+    weak = dataclasses.replace(CFG, seed=CFG.seed + 100, time_limit=60.0)
+    ladder = (("reported failing", weak, 1), ("the defaults", CFG, 1))
     monkeypatch.setattr(swarm_mod, "_escalation_levels", lambda cfg, k: ladder)
+    real = swarm_mod._plan_arrays
+
+    def failing_level_0(prob, method, config, k_max, devices=None, progress=None):
+        out = real(prob, method, config, k_max, devices, progress)
+        if method == "gradient" and int(config.seed) == weak.seed:
+            c = out["certificate"]
+            bad = np.full_like(np.asarray(c.curvature_margin), -1.0)
+            margins = np.array(c.margins)
+            margins[..., 0] = -1.0
+            out["certificate"] = dataclasses.replace(
+                c, curvature_margin=bad, margins=margins,
+                feasible=np.zeros_like(np.asarray(c.feasible)),
+            )
+        return out
+
+    monkeypatch.setattr(swarm_mod, "_plan_arrays", failing_level_0)
     lines = []
     r = plan_swarm(s, config=weak, progress=lines.append)
     assert r.feasible and r.level == 1 and r.level_label == "the defaults"
