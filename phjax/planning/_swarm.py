@@ -667,9 +667,10 @@ def _certificate_config(config: PlanConfig, dtype, devices=None):
 
 
 def _traced_config(config: PlanConfig) -> PlanConfig:
-    """``config`` with its host-side fields at fixed values: they are static
-    (part of the compiled programs' keys) but never used inside them, so every
-    value shares one compile."""
+    """``config`` with the static fields the compiled programs never read at
+    fixed values (``max_segments`` travels as ``k_max``; the time budget, the
+    retry ratio and the thesis candidate are host-side): every value of them
+    shares one compile."""
     return dataclasses.replace(config, max_segments=None, time_limit=None,
                                baseline_candidate=True, retry_ratio=None)
 
