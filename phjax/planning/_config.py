@@ -124,8 +124,9 @@ class PlanConfig:
         retry_ratio: a certified planar swarm with a vehicle longer than
             ``retry_ratio`` times its Dubins lower bound (with equal arrival:
             the bound on the common flight time, ``V_i max_j D_j / V_j``) is
-            also re-planned at the ladder's first level (a new seed, the same
-            compiled solver), and the shorter certified plan kept: one
+            also re-planned at the ladder's first level (a new seed and wider
+            slacks: data, so batches of up to 8 swarms reuse the compiled
+            solver), and the shorter certified plan kept: one
             penalty-stage draw can certify a long detour while a short plan
             was a small step from feasible. ``None``: only uncertified swarms
             escalate (host-side, never traced; needs ``time_limit``).
