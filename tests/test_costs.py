@@ -310,6 +310,87 @@ def test_planar_chain_is_continuous_in_the_node_heading_and_rotation_covariant()
                               _rotate(goal, a), _rotate(gdir, a), branch))
         np.testing.assert_allclose(cp[1], _rotate(base[1], a), atol=1e-9)
 
+@_CHAIN
+def test_spatial_chain_is_continuous_in_the_node_direction_and_rotation_covariant():
+    """A spatial chain is a continuous function of its parameters everywhere,
+    also where a node's tangent passes the world's -x axis (heading π, climb
+    0: the base root of spatial_preimage turns with atan2(dz, dy) there), and
+    rotating the problem about z (headings + a) rotates the middle segment
+    (two intermediate nodes) exactly: the root of c is taken in the segment's
+    own frame."""
+    start, goal = np.zeros(3), np.full(3, 20.0)
+    sdir, gdir = np.eye(3)[0], np.eye(3)[1]
+    p = _random_chain_params(3, 31)
+
+    def build(p, start=start, sdir=sdir, goal=goal, gdir=gdir):
+        return np.asarray(
+            _build_chain(
+                p, *(jnp.asarray(x) for x in (start, sdir, goal, gdir)), jnp.asarray(3)
+            )[0].control_points
+        )
+
+    eps = 1e-7
+    cps = [
+        build(dataclasses.replace(p, node_angles=p.node_angles.at[0].set([h, c])))
+        for h in (np.pi - eps, np.pi + eps)
+        for c in (-eps, eps)
+    ]
+    for cp in cps[1:]:
+        np.testing.assert_allclose(cp, cps[0], atol=1e-4)
+
+    def rot(x, a):
+        x = np.asarray(x, float)
+        return np.concatenate([_rotate(x[..., :2], a), x[..., 2:]], -1)
+
+    base = build(p)
+    for a in np.linspace(0.0, 2 * np.pi, 12, endpoint=False):
+        q = dataclasses.replace(
+            p,
+            node_position=jnp.asarray(rot(p.node_position, a)),
+            node_angles=p.node_angles.at[:, 0].add(a),
+        )
+        cp = build(q, rot(start, a), rot(sdir, a), rot(goal, a), rot(gdir, a))
+        np.testing.assert_allclose(cp[1], rot(base[1], a), atol=1e-9)
+
+
+@_CHAIN
+def test_spatial_split_angles_reproduce_the_split_segment():
+    """Chain parameters from a spatial segment split at t = j/n, with
+    spatial_split_angles, rebuild exactly the segment (checked against the
+    segment evaluated on the sub-intervals), and spatial_chain_angles inverts
+    the chain's preimage."""
+    from phjax.planning._chain import (
+        chain_params_from_curve,
+        spatial_chain_angles,
+        spatial_segment_roots,
+        spatial_split_angles,
+    )
+
+    start, goal = jnp.zeros(3), jnp.asarray([20.0, 5.0, 8.0])
+    sdir = jnp.asarray([-1.0, 0.0, 0.0])  # on the -x ray
+    gdir = jnp.asarray([0.0, 0.6, 0.8])
+    curve = phjax.spatial_hermite(start, 40.0 * sdir, goal, 30.0 * gdir, angles=(0.4, -1.1))
+    chord = float(jnp.linalg.norm(goal))
+    t = jnp.linspace(0.0, 1.0, 7)
+    for n in (1, 2, 3):
+        q = chain_params_from_curve(
+            curve, start, goal, jnp.log(jnp.asarray([40.0, 30.0]) / chord),
+            jnp.asarray(n), 3,
+        )
+        q = dataclasses.replace(
+            q, free_angles=spatial_split_angles(curve, q, sdir, gdir, jnp.asarray(n))
+        )
+        chain, _ = _build_chain(q, start, sdir, goal, gdir, jnp.asarray(n))
+        want = phjax.evaluate(curve, (jnp.arange(n)[:, None] + t) / n)
+        got = phjax.evaluate(chain, t)[:n]
+        np.testing.assert_allclose(got, want, atol=1e-10)
+        roots = spatial_segment_roots(q, sdir, gdir, jnp.asarray(n))
+        back = spatial_chain_angles(chain.preimage, roots)
+        np.testing.assert_allclose(
+            np.cos(back[:n] - q.free_angles[:n]), 1.0, atol=1e-12
+        )
+
+
 def _np_curvature_vector(cp, t):
     """NumPy oracle: curvature vector (3D) / signed curvature (2D) of a Bézier."""
     from math import comb

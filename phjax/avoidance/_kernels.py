@@ -646,25 +646,38 @@ def _x0(case, point, direction, lead, lead_direction):
         "lg": clip(jnp.stack([m0, m2])),
     }
     if case.dim == 3:
-        # free angles of the minimum-energy interpolants of the initial chain
-        # (planar data then give planar, torsion-free segments)
-        from ..geometry._select import min_energy_angles
-        from ..planning._chain import segment_endpoints
+        # free angles (the chain's convention) of the minimum-energy
+        # interpolants of the initial chain (planar data then give planar,
+        # torsion-free segments)
+        from .. import spatial_hermite
+        from ..planning._chain import (
+            segment_endpoints,
+            spatial_chain_angles,
+            spatial_segment_roots,
+        )
 
-        x["free"] = jnp.zeros((K, 2), dtype)
         params = ChainParams(
-            x["lg"], case.start + chord * x["pos"], x["ang"], x["logm"], x["free"]
+            x["lg"],
+            case.start + chord * x["pos"],
+            x["ang"],
+            x["logm"],
+            jnp.zeros((K, 2), dtype),
         )
-        ends = segment_endpoints(
-            params,
-            case.start,
-            case.start_direction,
-            case.goal,
-            case.goal_direction,
-            jnp.asarray(K),
+        ends = [
+            jax.lax.stop_gradient(e)
+            for e in segment_endpoints(
+                params,
+                case.start,
+                case.start_direction,
+                case.goal,
+                case.goal_direction,
+                jnp.asarray(K),
+            )
+        ]
+        roots = spatial_segment_roots(
+            params, case.start_direction, case.goal_direction, jnp.asarray(K)
         )
-        a1, a2 = min_energy_angles(*(jax.lax.stop_gradient(e) for e in ends))
-        x["free"] = jnp.stack([a1, a2], -1)
+        x["free"] = spatial_chain_angles(spatial_hermite(*ends).preimage, roots)
     return x
 
 

@@ -40,6 +40,11 @@ __all__ = [
     "segment_mask",
     "segment_endpoints",
     "segment_roots",
+    "spatial_chain_angles",
+    "spatial_chain_preimage",
+    "spatial_node_roots",
+    "spatial_segment_roots",
+    "spatial_split_angles",
 ]
 
 
@@ -186,7 +191,9 @@ def build_chain(
     Planar segments are one of the four Hermite interpolants: ``branch`` (``(K,)``
     int in 0..3, canonical order of :func:`phjax.planar_hermite`) or, when
     ``None``, the minimum-bending-energy one per segment (32-node energy; the
-    selection carries no gradient). Spatial segments use ``params.free_angles``.
+    selection carries no gradient). Spatial segments are the members
+    ``params.free_angles`` of the two-parameter family, in the chain's own
+    angle convention (:func:`spatial_chain_preimage`).
 
     Args:
         params: unbatched :class:`ChainParams`.
@@ -198,7 +205,7 @@ def build_chain(
         ``(curves, branch)``: a :class:`phjax.PHQuintic` of batch shape ``(K,)``
         and the planar branch used (``(K,)`` int; zeros in 3D).
     """
-    from .. import PHQuintic, spatial_hermite
+    from .. import PHQuintic
 
     p0, d0, p1, d1 = segment_endpoints(
         params, start, start_direction, goal, goal_direction, num_segments
@@ -215,9 +222,10 @@ def build_chain(
         s1 = jnp.where(branch % 2 == 0, 1.0, -1.0).astype(p0.dtype)
         pre = planar_preimage(p0, d0, p1, d1, s1, s2, roots=roots)
         return PHQuintic.from_preimage(p0, pre), branch
+    roots = spatial_segment_roots(params, start_direction, goal_direction, num_segments)
     ang = params.free_angles
-    curves = spatial_hermite(p0, d0, p1, d1, angles=(ang[:, 0], ang[:, 1]))
-    return curves, jnp.zeros((k_max,), dtype=jnp.int32)
+    pre = spatial_chain_preimage(p0, d0, p1, d1, ang[:, 0], ang[:, 1], roots)
+    return PHQuintic.from_preimage(p0, pre), jnp.zeros((k_max,), dtype=jnp.int32)
 
 
 def planar_preimage(p0, d0, p1, d1, s1, s2, roots=None) -> jax.Array:
@@ -276,6 +284,17 @@ def planar_preimage(p0, d0, p1, d1, s1, s2, roots=None) -> jax.Array:
     return jnp.stack([w0, w1, w2], axis=-2)
 
 
+def _node_roots(start_root, inner, goal_root, num_segments):
+    """Per-segment ``(u0, u1)`` from the start's, the ``K - 1`` intermediate
+    nodes' and the goal's roots (nodes ``j >= n`` take the goal's)."""
+    k_max = inner.shape[0] + 1
+    n = jnp.asarray(num_segments)
+    nodes = jnp.concatenate([start_root[None], inner, goal_root[None]], 0)
+    j = jnp.arange(k_max + 1)
+    root = jnp.where((j >= n)[:, None], nodes[k_max], nodes[jnp.minimum(j, k_max)])
+    return root[:-1], root[1:]
+
+
 def segment_roots(params: ChainParams, start_direction, goal_direction, num_segments):
     """Unit square roots of every planar segment's end directions, ``(u0, u1)``
     each ``(K, 2)`` (``u^2`` is the direction as a complex number).
@@ -289,20 +308,131 @@ def segment_roots(params: ChainParams, start_direction, goal_direction, num_segm
     """
     from ..geometry._hermite import csqrt
 
-    k_max = params.max_segments
-    n = jnp.asarray(num_segments)
     half = 0.5 * params.node_angles[..., 0]
-    inner = jnp.concatenate(
-        [
-            csqrt(start_direction)[None],
-            jnp.stack([jnp.cos(half), jnp.sin(half)], axis=-1),
-            csqrt(goal_direction)[None],
-        ],
-        0,
+    inner = jnp.stack([jnp.cos(half), jnp.sin(half)], axis=-1)
+    return _node_roots(
+        csqrt(start_direction), inner, csqrt(goal_direction), num_segments
     )
-    j = jnp.arange(k_max + 1)
-    root = jnp.where((j >= n)[:, None], inner[k_max], inner[jnp.minimum(j, k_max)])
-    return root[:-1], root[1:]
+
+
+def spatial_node_roots(angles: jax.Array) -> jax.Array:
+    """Unit quaternion roots ``Q`` (``Q i Q* = u``) of the directions of
+    ``(..., 2)`` (heading, climb) angles, ``(..., 4)``: smooth in the angles
+    everywhere.
+
+    ``Q = q_z(h) q_y(-c) i`` (rotate ``+x`` up by the climb, then about ``z``
+    by the heading; the trailing ``i`` makes ``Q`` equal to the base
+    ``spatial_preimage(u, 0) / sqrt|u|`` for level directions away from
+    ``-x``). The base of :func:`phjax.geometry._hermite.spatial_preimage`
+    measures its angle ``β`` about the world's ``x`` axis, undefined on the
+    ``-x`` ray: near a heading of ``π`` its member ``φ`` turns as fast as
+    ``β``, and a chain parametrised by it would jump there.
+    """
+    from ..geometry._quaternion import qmul
+
+    h = 0.5 * angles[..., 0]
+    c = 0.5 * angles[..., 1]
+    zero = jnp.zeros_like(h)
+    qz = jnp.stack([jnp.cos(h), zero, zero, jnp.sin(h)], axis=-1)
+    qy = jnp.stack([jnp.cos(c), zero, -jnp.sin(c), zero], axis=-1)
+    i = jnp.asarray([0.0, 1.0, 0.0, 0.0], dtype=angles.dtype)
+    return qmul(qmul(qz, qy), i)
+
+
+def spatial_segment_roots(
+    params: ChainParams, start_direction, goal_direction, num_segments
+):
+    """Unit quaternion roots of every spatial segment's end directions,
+    ``(u0, u1)`` each ``(K, 4)``: :func:`spatial_node_roots` at the
+    intermediate nodes (continuous in their angles), the base
+    ``spatial_preimage(u, 0)`` of the (fixed) start and goal directions."""
+    from ..geometry._hermite import spatial_preimage
+
+    return _node_roots(
+        spatial_preimage(start_direction, 0.0),
+        spatial_node_roots(params.node_angles),
+        spatial_preimage(goal_direction, 0.0),
+        num_segments,
+    )
+
+
+def _expi(phi):
+    """The unit quaternions ``exp(i φ) = (cos φ, sin φ, 0, 0)``."""
+    z = jnp.zeros_like(phi)
+    return jnp.stack([jnp.cos(phi), jnp.sin(phi), z, z], axis=-1)
+
+
+def _phase(q):
+    """``φ`` of quaternions ``|q| exp(i φ)`` (their ``j``, ``k`` parts vanish)."""
+    return jnp.arctan2(q[..., 1], q[..., 0])
+
+
+def _middle_frame(a0, a2):
+    """Unit quaternion ``F`` with ``F i F* ∝`` the mean end direction: the unit
+    ``(a0 + a2) i*`` (``a0 i*`` where ``a0 + a2`` vanishes)."""
+    from ..geometry._quaternion import qmul
+
+    r = a0 + a2
+    r_norm = safe_norm(r)[..., None]
+    a_norm = safe_norm(a0)[..., None]
+    usable = r_norm > 1e-3 * a_norm
+    u = jnp.where(
+        usable,
+        r / jnp.where(usable, r_norm, 1.0),
+        a0 / jnp.maximum(a_norm, jnp.finfo(a0.dtype).tiny),
+    )
+    i_conj = jnp.asarray([0.0, -1.0, 0.0, 0.0], dtype=a0.dtype)
+    return qmul(u, i_conj)
+
+
+def spatial_chain_preimage(p0, d0, p1, d1, delta1, delta2, roots) -> jax.Array:
+    """Preimage ``(*B, 3, 4)`` of the spatial Hermite interpolant ``(Δ1, Δ2)``
+    (SPEC_PH §5.3) in the chain's convention, continuous in the data:
+
+    * ``A0 = sqrt|d0| u0``, ``A2 = sqrt|d1| u1 exp(i Δ2)`` with ``roots =
+      (u0, u1)`` (:func:`spatial_segment_roots`);
+    * the root of ``c = 120 Δp - 15 (d0 + d1) + 10 vec(A0 i A2*)`` is
+      ``F spatial_preimage(F* c F, Δ1)`` with ``F`` the segment's mean frame
+      (:func:`_middle_frame`): ``c`` is near ``F``'s ``+x`` for all but
+      looping data, far from the base's cut (its ``-x`` ray), and rotating the
+      segment's data rotates the solution;
+    * ``A1 = -3/4 (A0 + A2) + 1/4 root(c)``.
+
+    For straight data along ``+x`` and ``Δ2 = 0`` (``F = 1``) this is
+    :func:`phjax.geometry._hermite.spatial_preimage_for_angles`.
+    """
+    from ..geometry._hermite import spatial_preimage
+    from ..geometry._quaternion import q_i_conj, qconj, qmul, qrotate
+
+    u0, u1 = roots
+    a0 = jnp.sqrt(safe_norm(d0))[..., None] * u0
+    a2 = jnp.sqrt(safe_norm(d1))[..., None] * qmul(u1, _expi(delta2))
+    c = 120 * (p1 - p0) - 15 * (d0 + d1) + 10 * q_i_conj(a0, a2)
+    f = _middle_frame(a0, a2)
+    b = qmul(f, spatial_preimage(qrotate(qconj(f), c), delta1))
+    a1 = -0.75 * (a0 + a2) + 0.25 * b
+    a0, a1, a2 = jnp.broadcast_arrays(a0, a1, a2)
+    return jnp.stack([a0, a1, a2], axis=-2)
+
+
+def spatial_chain_angles(preimage: jax.Array, roots) -> jax.Array:
+    """Inverse of :func:`spatial_chain_preimage`: the ``(*B, 2)`` angles
+    ``(Δ1, Δ2)`` of spatial PH quintics with preimages ``(*B, 3, 4)`` whose end
+    tangents are the roots' directions (``u0 i u0*`` and ``u1 i u1*``)."""
+    from ..geometry._hermite import spatial_preimage
+    from ..geometry._quaternion import q_i_conj, qconj, qmul, qrotate
+
+    u0, u1 = roots
+    # the preimage's global phase: A0 = sqrt|d0| u0 exp(i φ0); remove it
+    turn = _expi(-_phase(qmul(qconj(u0), preimage[..., 0, :])))
+    a0, a1, a2 = (qmul(preimage[..., j, :], turn) for j in range(3))
+    delta2 = _phase(qmul(qconj(u1), a2))
+    b = 4.0 * a1 + 3.0 * (a0 + a2)  # the root of c
+    f = _middle_frame(a0, a2)
+    b_local = qmul(qconj(f), b)
+    base = spatial_preimage(qrotate(qconj(f), q_i_conj(b, b)), 0.0)
+    delta1 = _phase(qmul(qconj(base), b_local))
+    return jnp.stack([delta1, delta2], axis=-1)
 
 
 def min_energy_branch(p0, d0, p1, d1, nodes: int = 24, roots=None) -> jax.Array:
@@ -372,3 +502,35 @@ def chain_params_from_curve(
         node_log_magnitude=jnp.log(jnp.maximum(mag / unit, 1e-3)),
         free_angles=jnp.zeros((max_segments, 2), dtype=dtype),
     )
+
+
+def spatial_split_angles(
+    curve, params: ChainParams, start_direction, goal_direction, num_segments
+) -> jax.Array:
+    """Free angles ``(K, 2)`` that make the chain ``params`` (from
+    :func:`chain_params_from_curve` without offsets) reproduce the spatial
+    segment ``curve`` split at ``t = j / n``: the angles
+    (:func:`spatial_chain_angles`) of the sub-curves, whose preimages are
+    ``sqrt(b - a)`` times the blossoms ``A[a, a], A[a, b], A[b, b]`` of the
+    curve's preimage on ``[a, b]``. Zero on inactive segments."""
+    k_max = params.max_segments
+    dtype = start_direction.dtype
+    n = jnp.maximum(jnp.asarray(num_segments), 1)
+    k = jnp.arange(k_max)
+    a = jnp.clip(k / n, 0.0, 1.0).astype(dtype)
+    b = jnp.clip((k + 1) / n, 0.0, 1.0).astype(dtype)
+    w = curve.preimage  # (3, 4)
+
+    def blossom(u, v):
+        return (
+            (1 - u) * (1 - v) * w[0]
+            + ((1 - u) * v + u * (1 - v)) * w[1]
+            + u * v * w[2]
+        )
+
+    pre = jax.vmap(lambda u, v: jnp.stack([blossom(u, u), blossom(u, v), blossom(v, v)]))(
+        a, b
+    ) * jnp.sqrt(b - a)[:, None, None]
+    roots = spatial_segment_roots(params, start_direction, goal_direction, n)
+    ang = spatial_chain_angles(pre, roots)
+    return jnp.where((k < n)[:, None], ang, 0.0)

@@ -27,6 +27,7 @@ from ._chain import (
     ChainParams,
     build_chain,
     chain_params_from_curve,
+    spatial_split_angles,
     segment_mask,
 )
 from ._config import PlanConfig
@@ -356,8 +357,9 @@ def _screen_candidates(problem, cfg: PlanConfig):
         ``(log_gains (A, G, 2), angles (A, G, 2), order (A, G))``: the
         candidates and their ranking, best first.
     """
-    from .. import PHQuintic, spatial_hermite
-    from ._chain import min_energy_branch, planar_preimage
+    from .. import PHQuintic
+    from ..geometry._hermite import spatial_preimage
+    from ._chain import min_energy_branch, planar_preimage, spatial_chain_preimage
 
     a, dim = problem.start.shape
     dtype = problem.start.dtype
@@ -390,8 +392,14 @@ def _screen_candidates(problem, cfg: PlanConfig):
         s1 = jnp.where(br % 2 == 0, 1.0, -1.0).astype(dtype)
         curves = PHQuintic.from_preimage(p0, planar_preimage(p0, d0, p1, dd, s1, s2))
     else:
+        # the chain's convention (the stage-1 chain rebuilds these angles)
         angb = jnp.broadcast_to(ang[None], (a, ncand, 2))
-        curves = spatial_hermite(p0, d0, p1, dd, angles=(angb[..., 0], angb[..., 1]))
+        roots = tuple(
+            jnp.broadcast_to(spatial_preimage(u, 0.0)[:, None], (a, ncand, 4))
+            for u in (problem.start_direction, problem.goal_direction)
+        )
+        pre = spatial_chain_preimage(p0, d0, p1, dd, angb[..., 0], angb[..., 1], roots)
+        curves = PHQuintic.from_preimage(p0, pre)
     x, w = np.polynomial.legendre.leggauss(16)
     t = jnp.asarray(np.concatenate([[0.0], 0.5 * (x + 1.0), [1.0]]), dtype=dtype)
     w = jnp.asarray(np.concatenate([[0.0], 0.5 * w, [0.0]]), dtype=dtype)
@@ -485,18 +493,23 @@ def _split_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
     scale = jnp.where(restart == 0, 0.0, 0.15) * length[:, None]
     off = off * scale
 
-    def one(curve, start, goal, lg, n, o, fa):
+    def one(curve, start, goal, sdir, gdir, lg, n, o):
         p = chain_params_from_curve(curve, start, goal, lg, n, k_max, o)
-        return dataclasses.replace(p, free_angles=jnp.broadcast_to(fa[:1], (k_max, 2)))
+        if dim == 2:
+            return p
+        # the sub-curves' own free angles: restart 0 starts on the segment
+        free = spatial_split_angles(curve, p, sdir, gdir, n)
+        return dataclasses.replace(p, free_angles=free)
 
     p = jax.vmap(one)(
         curves1,
         problem.start,
         problem.goal,
+        problem.start_direction,
+        problem.goal_direction,
         params1.log_gains,
         n_seg,
         off,
-        params1.free_angles,
     )
     return _normalised(p, problem)
 
