@@ -15,7 +15,8 @@ Output: one JSON line and ``experiments/out/planner_random/results.json``.
 
 Target (issue 8): >= 98 % of the feasible swarms certified at the defaults.
 
-Usage: ``python experiments/planner_random.py [--quick] [--num N] [--seed S]``.
+Usage: ``python experiments/planner_random.py [--quick] [--num N] [--seed S]
+[--dim D]``.
 """
 
 from __future__ import annotations
@@ -84,7 +85,9 @@ def _say(msg: str) -> None:
     print(f"planner_random: {msg}", file=sys.stderr, flush=True)
 
 
-def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
+def run(
+    quick: bool = False, num: int | None = None, seed: int = 0, dims=(2, 3)
+) -> dict:
     from phjax.planning import PlanConfig, plan_swarms
 
     n = num if num is not None else (6 if quick else 100)
@@ -96,6 +99,7 @@ def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
     rows = []
     t0 = time.perf_counter()
     timing = {}
+    swarms = {d: s for d, s in swarms.items() if d in dims}
     for dim, scen in swarms.items():
         if not scen:
             continue
@@ -152,6 +156,7 @@ def run(quick: bool = False, num: int | None = None, seed: int = 0) -> dict:
         wall_s=wall,
         timing=timing,
         seed=seed,
+        dims=list(dims),
     )
     return dict(summary=out, rows=rows)
 
@@ -166,9 +171,17 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--num", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--dim",
+        type=int,
+        choices=(2, 3),
+        default=None,
+        help="plan only the swarms of this dimension (the same swarms as a full run)",
+    )
     args = ap.parse_args(argv)
     enable_compilation_cache()
-    res = run(quick=args.quick, num=args.num, seed=args.seed)
+    dims = (2, 3) if args.dim is None else (args.dim,)
+    res = run(quick=args.quick, num=args.num, seed=args.seed, dims=dims)
     os.makedirs(OUTDIR, exist_ok=True)
     with open(os.path.join(OUTDIR, "results.json"), "w") as f:
         json.dump(res, f, indent=1)

@@ -337,6 +337,13 @@ def test_spatial_chain_is_continuous_in_the_node_direction_and_rotation_covarian
     ]
     for cp in cps[1:]:
         np.testing.assert_allclose(cp, cps[0], atol=1e-4)
+    # and in the free angles across ±π (a frame built from A0 + A2 flips there)
+    for j in (0, 1):
+        cps = [
+            build(dataclasses.replace(p, free_angles=p.free_angles.at[1, j].set(a)))
+            for a in (np.pi - eps, -np.pi + eps)
+        ]
+        np.testing.assert_allclose(cps[0], cps[1], atol=1e-4)
 
     def rot(x, a):
         x = np.asarray(x, float)
@@ -369,7 +376,9 @@ def test_spatial_split_angles_reproduce_the_split_segment():
     start, goal = jnp.zeros(3), jnp.asarray([20.0, 5.0, 8.0])
     sdir = jnp.asarray([-1.0, 0.0, 0.0])  # on the -x ray
     gdir = jnp.asarray([0.0, 0.6, 0.8])
-    curve = phjax.spatial_hermite(start, 40.0 * sdir, goal, 30.0 * gdir, angles=(0.4, -1.1))
+    curve = phjax.spatial_hermite(
+        start, 40.0 * sdir, goal, 30.0 * gdir, angles=(0.4, -1.1)
+    )
     chord = float(jnp.linalg.norm(goal))
     t = jnp.linspace(0.0, 1.0, 7)
     for n in (1, 2, 3):

@@ -42,6 +42,7 @@ __all__ = [
     "segment_roots",
     "spatial_chain_angles",
     "spatial_chain_preimage",
+    "spatial_direction_roots",
     "spatial_node_roots",
     "spatial_segment_roots",
     "spatial_split_angles",
@@ -339,19 +340,25 @@ def spatial_node_roots(angles: jax.Array) -> jax.Array:
     return qmul(qmul(qz, qy), i)
 
 
+def spatial_direction_roots(u: jax.Array) -> jax.Array:
+    """:func:`spatial_node_roots` of unit directions ``(..., 3)``: the start's
+    and goal's roots, so that rotating a problem about ``z`` rotates every
+    root with it (``spatial_preimage``'s base depends on the world's ``x``
+    axis)."""
+    return spatial_node_roots(angles_of_direction(u))
+
+
 def spatial_segment_roots(
     params: ChainParams, start_direction, goal_direction, num_segments
 ):
     """Unit quaternion roots of every spatial segment's end directions,
-    ``(u0, u1)`` each ``(K, 4)``: :func:`spatial_node_roots` at the
-    intermediate nodes (continuous in their angles), the base
-    ``spatial_preimage(u, 0)`` of the (fixed) start and goal directions."""
-    from ..geometry._hermite import spatial_preimage
-
+    ``(u0, u1)`` each ``(K, 4)``: :func:`spatial_node_roots` of the
+    intermediate nodes' angles (continuous in them) and of the (fixed) start
+    and goal directions' angles."""
     return _node_roots(
-        spatial_preimage(start_direction, 0.0),
+        spatial_direction_roots(start_direction),
         spatial_node_roots(params.node_angles),
-        spatial_preimage(goal_direction, 0.0),
+        spatial_direction_roots(goal_direction),
         num_segments,
     )
 
@@ -367,21 +374,20 @@ def _phase(q):
     return jnp.arctan2(q[..., 1], q[..., 0])
 
 
-def _middle_frame(a0, a2):
-    """Unit quaternion ``F`` with ``F i F* ∝`` the mean end direction: the unit
-    ``(a0 + a2) i*`` (``a0 i*`` where ``a0 + a2`` vanishes)."""
+def _middle_frame(u0, u1):
+    """Unit quaternion ``F`` with ``F i F* ∝`` the mean end direction of unit
+    roots ``u0``, ``u1``: the unit ``(u0 + u1) i*`` (``u0 i*`` where
+    ``u0 + u1`` vanishes: ``u1 = -u0``, a segment turning a full circle).
+    Independent of ``Δ2`` on purpose: a frame from ``A0 + A2`` flips sign
+    where ``Δ2`` crosses ``π`` (``A2 = -A0`` for aligned data), and with it
+    the root of ``c``."""
     from ..geometry._quaternion import qmul
 
-    r = a0 + a2
+    r = u0 + u1
     r_norm = safe_norm(r)[..., None]
-    a_norm = safe_norm(a0)[..., None]
-    usable = r_norm > 1e-3 * a_norm
-    u = jnp.where(
-        usable,
-        r / jnp.where(usable, r_norm, 1.0),
-        a0 / jnp.maximum(a_norm, jnp.finfo(a0.dtype).tiny),
-    )
-    i_conj = jnp.asarray([0.0, -1.0, 0.0, 0.0], dtype=a0.dtype)
+    usable = r_norm > 1e-3
+    u = jnp.where(usable, r / jnp.where(usable, r_norm, 1.0), u0)
+    i_conj = jnp.asarray([0.0, -1.0, 0.0, 0.0], dtype=u0.dtype)
     return qmul(u, i_conj)
 
 
@@ -392,13 +398,13 @@ def spatial_chain_preimage(p0, d0, p1, d1, delta1, delta2, roots) -> jax.Array:
     * ``A0 = sqrt|d0| u0``, ``A2 = sqrt|d1| u1 exp(i Δ2)`` with ``roots =
       (u0, u1)`` (:func:`spatial_segment_roots`);
     * the root of ``c = 120 Δp - 15 (d0 + d1) + 10 vec(A0 i A2*)`` is
-      ``F spatial_preimage(F* c F, Δ1)`` with ``F`` the segment's mean frame
-      (:func:`_middle_frame`): ``c`` is near ``F``'s ``+x`` for all but
-      looping data, far from the base's cut (its ``-x`` ray), and rotating the
-      segment's data rotates the solution;
+      ``F spatial_preimage(F* c F, Δ1)`` with ``F`` the frame of the roots'
+      mean direction (:func:`_middle_frame`): ``c`` is near ``F``'s ``+x`` for
+      all but looping data, far from the base's cut (its ``-x`` ray), and
+      rotating the segment's data rotates the solution;
     * ``A1 = -3/4 (A0 + A2) + 1/4 root(c)``.
 
-    For straight data along ``+x`` and ``Δ2 = 0`` (``F = 1``) this is
+    For straight data along ``+x`` (``F = 1``) this is
     :func:`phjax.geometry._hermite.spatial_preimage_for_angles`.
     """
     from ..geometry._hermite import spatial_preimage
@@ -408,7 +414,7 @@ def spatial_chain_preimage(p0, d0, p1, d1, delta1, delta2, roots) -> jax.Array:
     a0 = jnp.sqrt(safe_norm(d0))[..., None] * u0
     a2 = jnp.sqrt(safe_norm(d1))[..., None] * qmul(u1, _expi(delta2))
     c = 120 * (p1 - p0) - 15 * (d0 + d1) + 10 * q_i_conj(a0, a2)
-    f = _middle_frame(a0, a2)
+    f = _middle_frame(u0, u1)
     b = qmul(f, spatial_preimage(qrotate(qconj(f), c), delta1))
     a1 = -0.75 * (a0 + a2) + 0.25 * b
     a0, a1, a2 = jnp.broadcast_arrays(a0, a1, a2)
@@ -428,7 +434,7 @@ def spatial_chain_angles(preimage: jax.Array, roots) -> jax.Array:
     a0, a1, a2 = (qmul(preimage[..., j, :], turn) for j in range(3))
     delta2 = _phase(qmul(qconj(u1), a2))
     b = 4.0 * a1 + 3.0 * (a0 + a2)  # the root of c
-    f = _middle_frame(a0, a2)
+    f = _middle_frame(u0, u1)
     b_local = qmul(qconj(f), b)
     base = spatial_preimage(qrotate(qconj(f), q_i_conj(b, b)), 0.0)
     delta1 = _phase(qmul(qconj(base), b_local))
@@ -528,9 +534,10 @@ def spatial_split_angles(
             + u * v * w[2]
         )
 
-    pre = jax.vmap(lambda u, v: jnp.stack([blossom(u, u), blossom(u, v), blossom(v, v)]))(
-        a, b
-    ) * jnp.sqrt(b - a)[:, None, None]
+    def sub(u, v):
+        return jnp.stack([blossom(u, u), blossom(u, v), blossom(v, v)])
+
+    pre = jax.vmap(sub)(a, b) * jnp.sqrt(b - a)[:, None, None]
     roots = spatial_segment_roots(params, start_direction, goal_direction, n)
     ang = spatial_chain_angles(pre, roots)
     return jnp.where((k < n)[:, None], ang, 0.0)

@@ -27,8 +27,8 @@ from ._chain import (
     ChainParams,
     build_chain,
     chain_params_from_curve,
-    spatial_split_angles,
     segment_mask,
+    spatial_split_angles,
 )
 from ._config import PlanConfig
 from ._costs import (
@@ -358,8 +358,12 @@ def _screen_candidates(problem, cfg: PlanConfig):
         candidates and their ranking, best first.
     """
     from .. import PHQuintic
-    from ..geometry._hermite import spatial_preimage
-    from ._chain import min_energy_branch, planar_preimage, spatial_chain_preimage
+    from ._chain import (
+        min_energy_branch,
+        planar_preimage,
+        spatial_chain_preimage,
+        spatial_direction_roots,
+    )
 
     a, dim = problem.start.shape
     dtype = problem.start.dtype
@@ -395,7 +399,7 @@ def _screen_candidates(problem, cfg: PlanConfig):
         # the chain's convention (the stage-1 chain rebuilds these angles)
         angb = jnp.broadcast_to(ang[None], (a, ncand, 2))
         roots = tuple(
-            jnp.broadcast_to(spatial_preimage(u, 0.0)[:, None], (a, ncand, 4))
+            jnp.broadcast_to(spatial_direction_roots(u)[:, None], (a, ncand, 4))
             for u in (problem.start_direction, problem.goal_direction)
         )
         pre = spatial_chain_preimage(p0, d0, p1, dd, angb[..., 0], angb[..., 1], roots)
