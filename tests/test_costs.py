@@ -315,9 +315,9 @@ def test_spatial_chain_is_continuous_in_the_node_direction_and_rotation_covarian
     """A spatial chain is a continuous function of its parameters everywhere,
     also where a node's tangent passes the world's -x axis (heading π, climb
     0: the base root of spatial_preimage turns with atan2(dz, dy) there), and
-    rotating the problem about z (headings + a) rotates the middle segment
-    (two intermediate nodes) exactly: the root of c is taken in the segment's
-    own frame."""
+    rotating the problem about z (headings + a) rotates the chain exactly: the
+    roots follow the headings and the root of c is taken in the segment's own
+    frame."""
     start, goal = np.zeros(3), np.full(3, 20.0)
     sdir, gdir = np.eye(3)[0], np.eye(3)[1]
     p = _random_chain_params(3, 31)
@@ -350,14 +350,19 @@ def test_spatial_chain_is_continuous_in_the_node_direction_and_rotation_covarian
         return np.concatenate([_rotate(x[..., :2], a), x[..., 2:]], -1)
 
     base = build(p)
-    for a in np.linspace(0.0, 2 * np.pi, 12, endpoint=False):
+    for a in np.linspace(-np.pi, np.pi, 13):
         q = dataclasses.replace(
             p,
             node_position=jnp.asarray(rot(p.node_position, a)),
             node_angles=p.node_angles.at[:, 0].add(a),
         )
         cp = build(q, rot(start, a), rot(sdir, a), rot(goal, a), rot(gdir, a))
-        np.testing.assert_allclose(cp[1], rot(base[1], a), atol=1e-9)
+        # the whole chain while the start and goal headings (0 and π/2 here)
+        # stay in (-π, π] (past it their roots change sign: another labelling
+        # of the same family); the middle segment for every rotation
+        whole = -np.pi < a <= np.pi / 2
+        k = slice(None) if whole else 1
+        np.testing.assert_allclose(cp[k], rot(base[k], a), atol=1e-9)
 
 
 @_CHAIN
