@@ -384,25 +384,25 @@ def test_spatial_split_angles_reproduce_the_split_segment():
     curve = phjax.spatial_hermite(
         start, 40.0 * sdir, goal, 30.0 * gdir, angles=(0.4, -1.1)
     )
-    chord = float(jnp.linalg.norm(goal))
+    gains = jnp.log(jnp.asarray([40.0, 30.0]) / jnp.linalg.norm(goal))
     t = jnp.linspace(0.0, 1.0, 7)
-    for n in (1, 2, 3):
-        q = chain_params_from_curve(
-            curve, start, goal, jnp.log(jnp.asarray([40.0, 30.0]) / chord),
-            jnp.asarray(n), 3,
-        )
+
+    @jax.jit
+    def split(n):
+        q = chain_params_from_curve(curve, start, goal, gains, n, 3)
         q = dataclasses.replace(
-            q, free_angles=spatial_split_angles(curve, q, sdir, gdir, jnp.asarray(n))
+            q, free_angles=spatial_split_angles(curve, q, sdir, gdir, n)
         )
-        chain, _ = _build_chain(q, start, sdir, goal, gdir, jnp.asarray(n))
-        want = phjax.evaluate(curve, (jnp.arange(n)[:, None] + t) / n)
-        got = phjax.evaluate(chain, t)[:n]
-        np.testing.assert_allclose(got, want, atol=1e-10)
-        roots = spatial_segment_roots(q, sdir, gdir, jnp.asarray(n))
+        chain, _ = build_chain(q, start, sdir, goal, gdir, n)
+        roots = spatial_segment_roots(q, sdir, gdir, n)
         back = spatial_chain_angles(chain.preimage, roots)
-        np.testing.assert_allclose(
-            np.cos(back[:n] - q.free_angles[:n]), 1.0, atol=1e-12
-        )
+        return phjax.evaluate(chain, t), back, q.free_angles
+
+    for n in (1, 2, 3):
+        got, back, free = split(jnp.asarray(n))
+        want = phjax.evaluate(curve, (np.arange(n)[:, None] + np.asarray(t)) / n)
+        np.testing.assert_allclose(got[:n], want, atol=1e-10)
+        np.testing.assert_allclose(np.cos(back[:n] - free[:n]), 1.0, atol=1e-12)
 
 
 def _np_curvature_vector(cp, t):
