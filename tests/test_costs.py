@@ -357,10 +357,12 @@ def test_spatial_chain_is_continuous_in_the_node_direction_and_rotation_covarian
             node_angles=p.node_angles.at[:, 0].add(a),
         )
         cp = build(q, rot(start, a), rot(sdir, a), rot(goal, a), rot(gdir, a))
-        # the start's heading (0 here) stays in [-π, π] (past it its root
-        # changes sign: another labelling of the same family) and the goal's
-        # is taken within π of it
-        np.testing.assert_allclose(cp, rot(base, a), atol=1e-9)
+        # the whole chain while the start and goal headings (0 and π/2 here)
+        # stay in (-π, π] (past it their roots change sign: another labelling
+        # of the same family); the middle segment for every rotation
+        whole = -np.pi < a <= np.pi / 2
+        k = slice(None) if whole else 1
+        np.testing.assert_allclose(cp[k], rot(base[k], a), atol=1e-9)
 
 
 @_CHAIN
@@ -401,35 +403,6 @@ def test_spatial_split_angles_reproduce_the_split_segment():
         want = phjax.evaluate(curve, (np.arange(n)[:, None] + np.asarray(t)) / n)
         np.testing.assert_allclose(got[:n], want, atol=1e-10)
         np.testing.assert_allclose(np.cos(back[:n] - free[:n]), 1.0, atol=1e-12)
-
-
-def test_unwrapped_headings_and_end_roots_agree_in_sign_across_pi():
-    """Initial node headings unwrapped from the start's keep their directions
-    (mod 2π), step by less than π, and give spatial roots of one sign along a
-    chain crossing heading ±180° (atan2's headings jump by 2π there); the
-    goal's root is taken within π of the start's heading."""
-    from phjax.planning._chain import (
-        direction_of_angles,
-        spatial_end_roots,
-        spatial_node_roots,
-        unwrap_headings,
-    )
-
-    sdir = direction_of_angles(jnp.radians(jnp.asarray([170.0, 5.0])))
-    gdir = direction_of_angles(jnp.radians(jnp.asarray([-170.0, -5.0])))
-    raw = jnp.radians(jnp.asarray([[178.0, 2.0], [-179.0, 0.0], [-174.0, -3.0]]))
-    nodes = unwrap_headings(raw, sdir)
-    np.testing.assert_allclose(
-        direction_of_angles(nodes), direction_of_angles(raw), atol=1e-12
-    )
-    steps = np.diff(np.concatenate([[np.radians(170.0)], nodes[:, 0]]))
-    assert np.all(np.abs(steps) < np.pi)
-    u0, u1 = spatial_end_roots(sdir, gdir)
-    roots = np.concatenate([u0[None], spatial_node_roots(nodes), u1[None]])
-    assert np.all(np.sum(roots[1:] * roots[:-1], -1) > 0.9)
-    # the raw atan2 headings flip the sign of the roots past ±180°
-    bad = np.asarray(spatial_node_roots(raw))
-    assert np.sum(bad[0] * bad[1]) < 0
 
 
 def _np_curvature_vector(cp, t):

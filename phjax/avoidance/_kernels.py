@@ -46,7 +46,6 @@ from ..planning._chain import (
     build_chain,
     min_energy_branch,
     planar_preimage,
-    unwrap_headings,
 )
 from ..planning._costs import (
     end_curvature_vectors,
@@ -638,14 +637,11 @@ def _x0(case, point, direction, lead, lead_direction):
     m1 = safe_norm(point - lead) / unit
     m2 = safe_norm(case.goal - point) / unit
     clip = lambda v: jnp.log(jnp.clip(v, 0.05, 20.0))  # noqa: E731
-    ang = jnp.stack(
-        [angles_of_direction(lead_direction), angles_of_direction(direction)]
-    )
-    if case.dim == 3:  # roots of one sign along the chain
-        ang = unwrap_headings(ang, case.start_direction)
     x = {
         "pos": (jnp.stack([lead, point]) - case.start) / chord,
-        "ang": ang,
+        "ang": jnp.stack(
+            [angles_of_direction(lead_direction), angles_of_direction(direction)]
+        ),
         "logm": clip(jnp.stack([0.5 * (m0 + m1), 0.5 * (m1 + m2)])),
         "lg": clip(jnp.stack([m0, m2])),
     }

@@ -42,11 +42,10 @@ __all__ = [
     "segment_roots",
     "spatial_chain_angles",
     "spatial_chain_preimage",
-    "spatial_end_roots",
+    "spatial_direction_roots",
     "spatial_node_roots",
     "spatial_segment_roots",
     "spatial_split_angles",
-    "unwrap_headings",
 ]
 
 
@@ -341,35 +340,12 @@ def spatial_node_roots(angles: jax.Array) -> jax.Array:
     return qmul(qmul(qz, qy), i)
 
 
-def _wrap(a):
-    """Angles wrapped into ``[-π, π)``."""
-    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
-
-
-def unwrap_headings(node_angles: jax.Array, start_direction: jax.Array) -> jax.Array:
-    """Node angles ``(..., K - 1, dim - 1)`` with the headings unwrapped in
-    order from the start's (each within ``π`` of the one before): initial
-    values whose spatial roots (:func:`spatial_node_roots`, a half-angle
-    function of the heading) agree in sign along the chain. A heading from
-    ``atan2`` jumps by ``2π`` across ``±π``, and a segment between roots of
-    opposite sign sits where the frame of its ``c`` root is undefined."""
-    h0 = angles_of_direction(start_direction)[..., :1]
-    seq = jnp.concatenate([h0, node_angles[..., 0]], -1)
-    h = h0 + jnp.cumsum(_wrap(jnp.diff(seq, axis=-1)), -1)
-    return jnp.concatenate([h[..., None], node_angles[..., 1:]], -1)
-
-
-def spatial_end_roots(start_direction: jax.Array, goal_direction: jax.Array):
-    """:func:`spatial_node_roots` of the start's and goal's heading and climb,
-    the goal's heading taken within ``π`` of the start's (the chain's nodes
-    start unwrapped from the start, :func:`unwrap_headings`): ``(u0, u1)``,
-    each ``(..., 4)``. Rotating a problem about ``z`` rotates both (the base of
-    ``spatial_preimage`` depends on the world's ``x`` axis)."""
-    a0 = angles_of_direction(start_direction)
-    a1 = angles_of_direction(goal_direction)
-    h1 = a0[..., 0] + _wrap(a1[..., 0] - a0[..., 0])
-    a1 = jnp.stack([h1, a1[..., 1]], -1)
-    return spatial_node_roots(a0), spatial_node_roots(a1)
+def spatial_direction_roots(u: jax.Array) -> jax.Array:
+    """:func:`spatial_node_roots` of unit directions ``(..., 3)``: the start's
+    and goal's roots, so that rotating a problem about ``z`` rotates every
+    root with it (``spatial_preimage``'s base depends on the world's ``x``
+    axis)."""
+    return spatial_node_roots(angles_of_direction(u))
 
 
 def spatial_segment_roots(
@@ -377,11 +353,13 @@ def spatial_segment_roots(
 ):
     """Unit quaternion roots of every spatial segment's end directions,
     ``(u0, u1)`` each ``(K, 4)``: :func:`spatial_node_roots` of the
-    intermediate nodes' angles (continuous in them) and
-    :func:`spatial_end_roots` of the (fixed) start and goal directions."""
-    u_start, u_goal = spatial_end_roots(start_direction, goal_direction)
+    intermediate nodes' angles (continuous in them) and of the (fixed) start
+    and goal directions' angles."""
     return _node_roots(
-        u_start, spatial_node_roots(params.node_angles), u_goal, num_segments
+        spatial_direction_roots(start_direction),
+        spatial_node_roots(params.node_angles),
+        spatial_direction_roots(goal_direction),
+        num_segments,
     )
 
 

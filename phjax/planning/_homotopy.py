@@ -30,19 +30,11 @@ import jax
 import jax.numpy as jnp
 
 from .._numerics import safe_norm
-from ._chain import ChainParams, angles_of_direction, unwrap_headings
+from ._chain import ChainParams, angles_of_direction
 from ._obstacles import enclosing_ball, problem_signed_distance
 from ._problem import OBSTACLE_BOX
 
 __all__ = ["chord_frame", "chord_conflicts", "detour_params"]
-
-
-def _node_angles(e1, start_direction, k_max):
-    """Every node headed along the chord; in 3D the headings unwrapped from
-    the start's (:func:`._chain.unwrap_headings`)."""
-    a, dim = e1.shape
-    ang = jnp.broadcast_to(angles_of_direction(e1)[:, None], (a, k_max - 1, dim - 1))
-    return ang if dim == 2 else unwrap_headings(ang, start_direction)
 
 
 def chord_frame(problem):
@@ -228,7 +220,9 @@ def detour_params(
     params = ChainParams(
         log_gains=jnp.concatenate([lg(first), lg(final)], -1),
         node_position=pos,
-        node_angles=_node_angles(e1, problem.start_direction, k_max),
+        node_angles=jnp.broadcast_to(
+            angles_of_direction(e1)[:, None], (a, k_max - 1, dim - 1)
+        ),
         node_log_magnitude=node_mag,
         free_angles=jnp.zeros((a, k_max, 2), dtype=dtype),
     )

@@ -29,7 +29,6 @@ from ._chain import (
     chain_params_from_curve,
     segment_mask,
     spatial_split_angles,
-    unwrap_headings,
 )
 from ._config import PlanConfig
 from ._costs import (
@@ -363,7 +362,7 @@ def _screen_candidates(problem, cfg: PlanConfig):
         min_energy_branch,
         planar_preimage,
         spatial_chain_preimage,
-        spatial_end_roots,
+        spatial_direction_roots,
     )
 
     a, dim = problem.start.shape
@@ -400,8 +399,8 @@ def _screen_candidates(problem, cfg: PlanConfig):
         # the chain's convention (the stage-1 chain rebuilds these angles)
         angb = jnp.broadcast_to(ang[None], (a, ncand, 2))
         roots = tuple(
-            jnp.broadcast_to(u[:, None], (a, ncand, 4))
-            for u in spatial_end_roots(problem.start_direction, problem.goal_direction)
+            jnp.broadcast_to(spatial_direction_roots(u)[:, None], (a, ncand, 4))
+            for u in (problem.start_direction, problem.goal_direction)
         )
         pre = spatial_chain_preimage(p0, d0, p1, dd, angb[..., 0], angb[..., 1], roots)
         curves = PHQuintic.from_preimage(p0, pre)
@@ -502,7 +501,6 @@ def _split_params(curves1, params1, problem, n_seg, k_max, cfg, restart):
         p = chain_params_from_curve(curve, start, goal, lg, n, k_max, o)
         if dim == 2:
             return p
-        p = dataclasses.replace(p, node_angles=unwrap_headings(p.node_angles, sdir))
         # the sub-curves' own free angles: restart 0 starts on the segment
         free = spatial_split_angles(curve, p, sdir, gdir, n)
         return dataclasses.replace(p, free_angles=free)
