@@ -492,17 +492,22 @@ def _thesis_kernel(case, num_headings=16, num_scales=12):
 # ---------------------------------------------------------------- gradient
 
 
-def _chain_from_x(x, case, branch=None):
+def _params_from_x(x, case):
+    """The :class:`ChainParams` of the solve's variables (free angles zero
+    where ``x`` has none)."""
     chord = safe_norm(case.goal - case.start)
-    params = ChainParams(
+    return ChainParams(
         log_gains=x["lg"],
         node_position=case.start + chord * x["pos"],
         node_angles=x["ang"],
         node_log_magnitude=x["logm"],
         free_angles=x["free"] if "free" in x else jnp.zeros((K, 2), chord.dtype),
     )
+
+
+def _chain_from_x(x, case, branch=None):
     return build_chain(
-        params,
+        _params_from_x(x, case),
         case.start,
         case.start_direction,
         case.goal,
@@ -630,7 +635,6 @@ def _x0(case, point, direction, lead, lead_direction):
     """Initial variables: the lead-in node ``lead`` with tangent
     ``lead_direction`` (it absorbs the G² start condition), then the avoidance
     node ``point`` with tangent ``direction``."""
-    dtype = case.start.dtype
     chord = safe_norm(case.goal - case.start)
     unit = chord / K  # the chain's magnitude unit L0
     m0 = safe_norm(lead - case.start) / unit
@@ -656,13 +660,7 @@ def _x0(case, point, direction, lead, lead_direction):
             spatial_segment_roots,
         )
 
-        params = ChainParams(
-            x["lg"],
-            case.start + chord * x["pos"],
-            x["ang"],
-            x["logm"],
-            jnp.zeros((K, 2), dtype),
-        )
+        params = _params_from_x(x, case)
         ends = [
             jax.lax.stop_gradient(e)
             for e in segment_endpoints(
