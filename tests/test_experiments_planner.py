@@ -31,3 +31,37 @@ def test_swarm_experiment_quick(name, tmp_path):
     files = mod.plot(res, str(tmp_path))
     assert (tmp_path / "table.md").exists() and (tmp_path / "table.json").exists()
     assert files and all(os.path.exists(f) for f in files)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_rotation_study_plans_congruent_copies(dim):
+    """The rotation study compares plans of one geometry: every rotated copy
+    keeps every distance between starts, goals and the ball, every climb, and
+    turns every direction by the same angle about z."""
+    import numpy as np
+
+    mod = _load("planner_rotations")
+    base = mod.rotated_scenario(dim, 0.0)
+
+    def points(s):
+        v = s.vehicles
+        pts = [x.start.position for x in v] + [x.goal.position for x in v]
+        return np.array(pts + [s.obstacles[0].center], float)
+
+    def dirs(s):
+        return np.array(
+            [d for x in s.vehicles for d in (x.start.direction, x.goal.direction)],
+            float,
+        )
+
+    p0, u0 = points(base), dirs(base)
+    dist = lambda p: np.linalg.norm(p[:, None] - p[None], axis=-1)  # noqa: E731
+    for angle in np.linspace(0.0, 2 * np.pi, 7)[1:]:
+        s = mod.rotated_scenario(dim, angle)
+        assert s.obstacles[0].radius == base.obstacles[0].radius
+        np.testing.assert_allclose(dist(points(s)), dist(p0), atol=1e-12)
+        c, n = np.cos(angle), np.sin(angle)
+        rot = np.eye(dim)
+        rot[:2, :2] = [[c, -n], [n, c]]
+        np.testing.assert_allclose(points(s), p0 @ rot.T, atol=1e-12)
+        np.testing.assert_allclose(dirs(s), u0 @ rot.T, atol=1e-12)
