@@ -9,6 +9,10 @@
 (b) Seeded random pop-up cases in 2D and 3D: success rate (certified, and
     "G¹" = all but the two curvature-continuity margins), median length and energy
     per method.
+(c) Straight legs: a vehicle flying straight at its goal 40 m ahead (both
+    headings along the chord) with a square pop-up of half-size 1, 3 or 5 m
+    ahead, centred on the leg or 0.5 m or 2 m to its side: per case and method,
+    certified, G¹ and length over the chord.
 
 Outputs (git-ignored): ``experiments/out/ch6/results.json``, ``paths.png``,
 ``curvature.png``.
@@ -122,6 +126,44 @@ def _random_cases(dim, n, seed):
     return out
 
 
+def _straight_leg_cases(quick: bool):
+    from phjax import Obstacle, Pose
+    from phjax.avoidance import AvoidanceLimits
+
+    s = Pose.from_heading((16.0, 0.0), 90.0)
+    g = Pose.from_heading((16.0, 40.0), 90.0)
+    lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+    grid = [(3.0, 0.0)] if quick else [
+        (w, off) for w in (1.0, 3.0, 5.0) for off in (0.0, 0.5, 2.0)
+    ]
+    return [
+        (w, off, s, g, Obstacle("box", min=(16 + off - w, 20 - w),
+                                max=(16 + off + w, 20 + w)), lim)
+        for w, off in grid
+    ]
+
+
+def _straight_legs(quick: bool) -> dict:
+    """Batch (c): one row per case, ``{method: [certified, G1, length / chord]}``."""
+    from phjax.avoidance import replan_avoidance
+
+    rows = []
+    for w, off, s, g, box, lim in _straight_leg_cases(quick):
+        row = {"half_size": w, "offset": off}
+        for m in METHODS:
+            r = replan_avoidance(s, g, [box], lim, method=m)
+            row[m] = [bool(r.feasible), bool(r.feasible_g1), r.length / 40.0]
+        rows.append(row)
+    return {
+        "cases": rows,
+        "certified": {m: sum(r[m][0] for r in rows) for m in METHODS},
+        "certified_g1": {m: sum(r[m][1] for r in rows) for m in METHODS},
+        "gradient_where_thesis_g1": all(
+            r["gradient"][0] for r in rows if r["thesis"][1]
+        ),
+    }
+
+
 def run(quick: bool = False) -> dict:
     """Table 6.1 by the three methods and the random batches."""
     import jax
@@ -175,6 +217,7 @@ def run(quick: bool = False) -> dict:
         "table_6_1": table,
         "thesis_table_6_1": THESIS,
         "random": batches,
+        "straight_legs": _straight_legs(quick),
         "initial_control_points": np.asarray(initial.control_points)[0, 0].tolist(),
     }
 
@@ -261,6 +304,18 @@ def main(argv=None) -> int:
             f"(G1 {row['feasible_g1']})"
         )
     print(json.dumps(res["random"], indent=1))
+    legs = res["straight_legs"]
+    for row in legs["cases"]:
+        print(
+            f"straight leg, box half-size {row['half_size']:g} m, offset "
+            f"{row['offset']:g} m: "
+            + ", ".join(
+                f"{m} {'certified' if row[m][0] else 'G1' if row[m][1] else 'fails'}"
+                f" {row[m][2]:.3f} x chord"
+                for m in METHODS
+            )
+        )
+    print(json.dumps({k: v for k, v in legs.items() if k != "cases"}))
     return 0
 
 

@@ -171,7 +171,10 @@ def test_dubins_guide_lies_on_the_dubins_path():
     hm = 0.5 * (h[1:] + h[:-1])  # midpoint rule
     xy = fs.position + np.concatenate(
         [[[0.0, 0.0]], np.cumsum(np.stack([np.cos(hm), np.sin(hm)], -1) * ds, 0)])
-    for p, d, s in ((lead, dl, 0.5 * pieces[0]), (node, dn, pieces[0] + 0.5 * pieces[1])):
+    for p, d, s in (
+        (lead, dl, 0.5 * pieces[0]),
+        (node, dn, pieces[0] + 0.5 * pieces[1]),
+    ):
         k = int(round(s / ds))
         np.testing.assert_allclose(p, xy[k], atol=1e-3)
         np.testing.assert_allclose(d, [np.cos(h[k]), np.sin(h[k])], atol=1e-4)
@@ -368,6 +371,9 @@ def test_experiment_and_benchmark_smoke(gradient_result):
     res = mods["ch6_avoidance"].run(quick=True)
     assert res["table_6_1"]["gradient"]["feasible"]
     assert set(res["random"]["2d"]) >= {"curvature", "thesis", "gradient"}
+    # no path from the start to the goal is shorter than their chord
+    (leg,) = res["straight_legs"]["cases"]
+    assert all(leg[m][2] >= 1.0 - 1e-9 for m in ("curvature", "thesis", "gradient"))
     b = mods["bench_avoidance"].run(quick=True)
     assert b["gradient"]["p50_ms"] > 0
 
