@@ -150,9 +150,10 @@ def _straight_legs(quick: bool) -> dict:
     rows = []
     for w, off, s, g, box, lim in _straight_leg_cases(quick):
         row = {"half_size": w, "offset": off}
+        chord = float(np.linalg.norm(np.subtract(g.position, s.position)))
         for m in METHODS:
             r = replan_avoidance(s, g, [box], lim, method=m)
-            row[m] = [bool(r.feasible), bool(r.feasible_g1), r.length / 40.0]
+            row[m] = [bool(r.feasible), bool(r.feasible_g1), r.length / chord]
         rows.append(row)
     return {
         "cases": rows,
@@ -165,7 +166,8 @@ def _straight_legs(quick: bool) -> dict:
 
 
 def run(quick: bool = False) -> dict:
-    """Table 6.1 by the three methods and the random batches."""
+    """Table 6.1 by the three methods, the random batches and the straight
+    legs."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
