@@ -623,6 +623,10 @@ def test_escalation_retries_and_reports_its_level(planned, monkeypatch, tmp_path
     r_none = plan_swarm(s, config=dataclasses.replace(
         weak, time_limit=0.0, baseline_candidate=False))
     assert r_none.level == 0 and not r_none.feasible and r_none.violations
+    # a positive budget that level 0 alone used up still buys the first level
+    r_tight = plan_swarm(s, config=dataclasses.replace(weak, time_limit=1e-9))
+    assert r_tight.feasible and r_tight.level == 1
+    np.testing.assert_allclose(r_tight.length, r.length, rtol=1e-12)
 
 
 def _objective(r, scenario, weight):

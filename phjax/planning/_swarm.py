@@ -856,11 +856,18 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
             _far_above_bound(prob, out["certificate"], config.retry_ratio)
             if i == 1 else np.zeros_like(feas)
         )
-        todo = np.flatnonzero(~feas | far)
         # the budget bounds solving, not compiling (a cold cache compiles
         # every new problem size once), per swarm: a batch's solves are
-        # shared by its swarms
-        if todo.size == 0 or out["timing"]["solve"] / nb >= limit:
+        # shared by its swarms. A positive budget always buys the uncertified
+        # swarms the first level (level 0 is spent whatever the budget; in a
+        # large batch or on a loaded machine its share alone can exceed it,
+        # and a swarm's outcome would then depend on its batch); the retries
+        # of certified swarms and the levels above wait for budget left
+        spent = out["timing"]["solve"] / nb >= limit
+        if spent:
+            far = np.zeros_like(feas)
+        todo = np.flatnonzero(~feas | far)
+        if todo.size == 0 or limit <= 0 or (spent and i > 1):
             break
         parts = [f"{int((~feas).sum())} uncertified swarm(s)"] if (~feas).any() else []
         if far.any():
