@@ -12,10 +12,14 @@
 (c) Straight legs: a vehicle flying straight at its goal 40 m ahead (both
     headings along the chord) with a square pop-up of half-size 1, 3 or 5 m
     ahead, centred on the leg or 0.5 m or 2 m to its side: per case and method,
-    certified, G¹ and length over the chord.
+    certified, G¹ and length over the chord; and the same in 3D (the leg at
+    10 m altitude, a cube offset sideways and up; torsion 1, climb 30°).
+(d) Near-straight legs: 60 seeded legs of 30-60 m in random directions, both
+    headings within 5° of the chord, a box of half-sizes 1-5 m near the middle
+    and up to 2 m to the side: how often each method succeeds.
 
 Outputs (git-ignored): ``experiments/out/ch6/results.json``, ``paths.png``,
-``curvature.png``.
+``curvature.png``, ``straight_legs.png`` (the 2D legs).
 
     python experiments/ch6_avoidance.py [--quick] [--outdir DIR]
 """
@@ -126,34 +130,48 @@ def _random_cases(dim, n, seed):
     return out
 
 
-def _straight_leg_cases(quick: bool):
+def _straight_leg_cases(quick: bool, dim: int = 2):
+    """2D: a square pop-up of half-size ``w`` at y = 20, ``off`` to the side;
+    3D: the leg at 10 m altitude and a cube offset ``off`` sideways and up."""
     from phjax import Obstacle, Pose
     from phjax.avoidance import AvoidanceLimits
 
-    s = Pose.from_heading((16.0, 0.0), 90.0)
-    g = Pose.from_heading((16.0, 40.0), 90.0)
-    lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+    if dim == 2:
+        s = Pose.from_heading((16.0, 0.0), 90.0)
+        g = Pose.from_heading((16.0, 40.0), 90.0)
+        lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+    else:
+        s = Pose.from_heading((16.0, 0.0, 10.0), 90.0, 0.0)
+        g = Pose.from_heading((16.0, 40.0, 10.0), 90.0, 0.0)
+        lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0,
+                              max_torsion=1.0, max_climb_deg=30.0)
     grid = [(3.0, 0.0)] if quick else [
         (w, off) for w in (1.0, 3.0, 5.0) for off in (0.0, 0.5, 2.0)
     ]
-    return [
-        (w, off, s, g, Obstacle("box", min=(16 + off - w, 20 - w),
-                                max=(16 + off + w, 20 + w)), lim)
-        for w, off in grid
-    ]
+
+    def box(w, off):
+        c = (16 + off, 20.0, 10 + off)[:dim]
+        return Obstacle("box", min=tuple(x - w for x in c),
+                        max=tuple(x + w for x in c))
+
+    return [(w, off, s, g, box(w, off), lim) for w, off in grid]
 
 
-def _straight_legs(quick: bool) -> dict:
-    """Batch (c): one row per case, ``{method: [certified, G1, length / chord]}``."""
+def _straight_legs(quick: bool, dim: int = 2) -> dict:
+    """Batch (c): one row per case, ``{method: [certified, G1, length / chord]}``
+    plus the box and every method's control points (``paths``) for the figure."""
     from phjax.avoidance import replan_avoidance
 
     rows = []
-    for w, off, s, g, box, lim in _straight_leg_cases(quick):
-        row = {"half_size": w, "offset": off}
+    for w, off, s, g, box, lim in _straight_leg_cases(quick, dim):
+        row = {"half_size": w, "offset": off, "box": [list(box.min), list(box.max)],
+               "paths": {}}
         chord = float(np.linalg.norm(np.subtract(g.position, s.position)))
         for m in METHODS:
             r = replan_avoidance(s, g, [box], lim, method=m)
             row[m] = [bool(r.feasible), bool(r.feasible_g1), r.length / chord]
+            row["paths"][m] = np.asarray(r.curves.control_points)[
+                np.asarray(r.segment_mask)].tolist()
         rows.append(row)
     return {
         "cases": rows,
@@ -162,6 +180,43 @@ def _straight_legs(quick: bool) -> dict:
         "gradient_where_thesis_g1": all(
             r["gradient"][0] for r in rows if r["thesis"][1]
         ),
+    }
+
+
+def _near_straight(quick: bool, n: int = 60, seed: int = 11) -> dict:
+    """Batch (d): legs of 30-60 m in random directions, both headings within
+    5° of the chord, a box of half-sizes 1-5 m at 0.4-0.6 of the leg and up to
+    2 m to its side: gradient certified, thesis G¹, length over the chord."""
+    from phjax import Obstacle, Pose
+    from phjax.avoidance import AvoidanceLimits, replan_avoidance
+
+    rng = np.random.default_rng(seed)
+    lim = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
+    rows = []
+    for _ in range(1 if quick else n):
+        length, ang = rng.uniform(30, 60), rng.uniform(0, 360)
+        u = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+        p0 = rng.uniform(-50, 50, 2)
+        h0, h1 = ang + rng.uniform(-5, 5, 2)
+        c = p0 + rng.uniform(0.4, 0.6) * length * u
+        c = c + rng.uniform(-2, 2) * np.array([-u[1], u[0]])
+        half = rng.uniform(1, 5, 2)
+        box = Obstacle("box", min=tuple(c - half), max=tuple(c + half))
+        s = Pose.from_heading(tuple(p0), h0)
+        g = Pose.from_heading(tuple(p0 + length * u), h1)
+        r = replan_avoidance(s, g, [box], lim)
+        t = replan_avoidance(s, g, [box], lim, method="thesis")
+        rows.append((r.feasible, r.length / length, t.feasible_g1, r.escalated))
+    a = np.array(rows, float)
+    ok, tg = a[:, 0] > 0, a[:, 2] > 0
+    return {
+        "cases": len(rows),
+        "gradient_certified": int(ok.sum()),
+        "thesis_g1": int(tg.sum()),
+        "gradient_where_thesis_g1": bool(np.all(ok[tg])),
+        "escalated": int((a[:, 3] > 0).sum()),
+        "ratio_median": float(np.median(a[ok, 1])) if ok.any() else None,
+        "ratio_max": float(a[ok, 1].max()) if ok.any() else None,
     }
 
 
@@ -220,6 +275,8 @@ def run(quick: bool = False) -> dict:
         "thesis_table_6_1": THESIS,
         "random": batches,
         "straight_legs": _straight_legs(quick),
+        "straight_legs_3d": None if quick else _straight_legs(quick, dim=3),
+        "near_straight": _near_straight(quick),
         "initial_control_points": np.asarray(initial.control_points)[0, 0].tolist(),
     }
 
@@ -234,7 +291,8 @@ def _bezier(cp, t):
 
 
 def plot(results: dict, outdir=OUT) -> list[str]:
-    """Paths (figs 6.30–6.36) and curvature profiles with the bound (6.37–6.39)."""
+    """Paths (figs 6.30–6.36), curvature profiles with the bound (6.37–6.39)
+    and the straight legs of batch (c)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -285,7 +343,34 @@ def plot(results: dict, outdir=OUT) -> list[str]:
     f2 = outdir / "curvature.png"
     fig.savefig(f2, dpi=110)
     plt.close(fig)
-    return [str(f1), str(f2)]
+    legs = results["straight_legs"]["cases"]
+    cols = min(3, len(legs))
+    rows = -(-len(legs) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 3.4 * rows),
+                             squeeze=False)
+    for ax, row in zip(axes.ravel(), legs, strict=False):
+        (x0, y0), (x1, y1) = row["box"]
+        ax.add_patch(mp.Rectangle((x0, y0), x1 - x0, y1 - y0, color="tab:red",
+                                  alpha=0.4))
+        for m in METHODS:
+            pts = np.concatenate([_bezier(c, t) for c in row["paths"][m]])
+            ok = "certified" if row[m][0] else "G1" if row[m][1] else "fails"
+            ax.plot(pts[:, 0], pts[:, 1], lw=1.2,
+                    label=f"{m}: {ok}, {row[m][2]:.3f}")
+        ax.set_title(f"half-size {row['half_size']:g} m, offset {row['offset']:g} m",
+                     fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_xlim(4, 28)
+        ax.set_ylim(-1, 41)
+        ax.legend(fontsize=5.5, loc="lower left")
+    for ax in axes.ravel()[len(legs):]:
+        ax.set_visible(False)
+    fig.suptitle("pop-up ahead of a straight leg (length / chord)", fontsize=9)
+    fig.tight_layout()
+    f3 = outdir / "straight_legs.png"
+    fig.savefig(f3, dpi=130)
+    plt.close(fig)
+    return [str(f1), str(f2), str(f3)]
 
 
 def main(argv=None) -> int:
@@ -306,18 +391,23 @@ def main(argv=None) -> int:
             f"(G1 {row['feasible_g1']})"
         )
     print(json.dumps(res["random"], indent=1))
-    legs = res["straight_legs"]
-    for row in legs["cases"]:
-        print(
-            f"straight leg, box half-size {row['half_size']:g} m, offset "
-            f"{row['offset']:g} m: "
-            + ", ".join(
-                f"{m} {'certified' if row[m][0] else 'G1' if row[m][1] else 'fails'}"
-                f" {row[m][2]:.3f} x chord"
-                for m in METHODS
+    for key, dim in (("straight_legs", 2), ("straight_legs_3d", 3)):
+        legs = res[key]
+        if legs is None:
+            continue
+        for row in legs["cases"]:
+            print(
+                f"{dim}D straight leg, box half-size {row['half_size']:g} m, offset "
+                f"{row['offset']:g} m: "
+                + ", ".join(
+                    f"{m} "
+                    f"{'certified' if row[m][0] else 'G1' if row[m][1] else 'fails'}"
+                    f" {row[m][2]:.3f} x chord"
+                    for m in METHODS
+                )
             )
-        )
-    print(json.dumps({k: v for k, v in legs.items() if k != "cases"}))
+        print(key, json.dumps({k: v for k, v in legs.items() if k != "cases"}))
+    print("near_straight", json.dumps(res["near_straight"]))
     return 0
 
 

@@ -36,7 +36,9 @@ GOAL = Pose.from_heading((17.0, 40.0), 60.0)
 LIMITS = AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0)
 
 
-def dense_check(res, obstacles, limits, start_curvature=0.0, n=4000):
+def dense_check(
+    res, obstacles, limits, start_curvature=0.0, n=4000, start=START, goal=GOAL
+):
     """Independent dense check of a replanned chain: clearance, |κ|, G² joins."""
     cp = np.asarray(res.curves.control_points)[res.segment_mask]
     t = np.linspace(0.0, 1.0, n)
@@ -58,8 +60,8 @@ def dense_check(res, obstacles, limits, start_curvature=0.0, n=4000):
     assert abs(ends[0][0] - start_curvature) <= 1e-6 * limits.max_curvature
     for (_, k_end), (k_start, _) in zip(ends[:-1], ends[1:], strict=False):
         assert abs(k_end - k_start) <= 1e-6 * limits.max_curvature
-    np.testing.assert_allclose(cp[0][0], START.position, atol=1e-9)
-    np.testing.assert_allclose(cp[-1][-1], GOAL.position, atol=1e-9)
+    np.testing.assert_allclose(cp[0][0], start.position, atol=1e-9)
+    np.testing.assert_allclose(cp[-1][-1], goal.position, atol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +80,22 @@ def test_table_6_1_gradient_beats_thesis_and_passes_dense_check(gradient_result)
     assert r.length < 28.9012 + 10.3651  # thesis C1 + C2 (Table 6.1)
     assert r.energy < 0.3602 + 0.1619
     dense_check(r, [BOX], LIMITS)
+
+
+@pytest.mark.parametrize("half, offset", [(1.0, 0.0), (3.0, 0.0), (3.0, 2.0),
+                                          (5.0, 0.5)])
+def test_popup_dead_ahead_of_a_straight_leg_is_flown_around(half, offset):
+    # straight flight at the goal 40 m ahead, a square pop-up on or beside the
+    # leg: a certified path around it, not through it nor a loop (the thesis'
+    # G1 path is 1.15-1.20 x the chord on these)
+    start = Pose.from_heading((16.0, 0.0), 90.0)
+    goal = Pose.from_heading((16.0, 40.0), 90.0)
+    box = Obstacle("box", min=(16 + offset - half, 20 - half),
+                   max=(16 + offset + half, 20 + half))
+    r = replan_avoidance(start, goal, [box], LIMITS)
+    assert r.feasible, r.reason
+    dense_check(r, [box], LIMITS, start=start, goal=goal)
+    assert 40.0 <= r.length <= 1.12 * 40.0
 
 
 def test_baselines_report_honestly():
@@ -135,6 +153,30 @@ def test_goal_behind_is_reached_by_a_tight_turn(weight, ratio):
     dense_check(r, [], LIMITS)
     lower = _dubins_length(fs, GOAL, 1 / LIMITS.max_curvature)
     assert lower <= r.length <= ratio * lower
+
+
+def test_mission_return_leg_is_near_its_dubins_bound():
+    # a tracker's return leg in the built-in mission: 212 m from its goal,
+    # heading away from it, κmax 0.1. The mission's length-first weight
+    # (scaled by (κmax chord)²) gives a tight U-turn; a fixed weight of 30
+    # chose a wide loop 1.44 times the Dubins bound
+    from phjax.avoidance._kernels import GradientConfig
+    from phjax.mission._run import _resume_length_weight
+
+    u = np.array([0.34054, 0.94023])
+    fs = FlightState(np.array([397.70, 211.86]), u / np.linalg.norm(u), [0.04934])
+    goal = Pose.from_heading((400.0, 0.0), -30.0)
+    lim = AvoidanceLimits(max_curvature=0.1, safety_radius=2.0, speed=12.0)
+    obs = [Obstacle("box", min=(60.0, -30.0), max=(90.0, -5.0)),
+           Obstacle("box", min=(170.0, -10.0), max=(230.0, 25.0)),
+           Obstacle("box", min=(108.5, 46.8), max=(132.5, 71.2)),
+           Obstacle("box", min=(321.9, 16.5), max=(345.3, 40.5))]
+    w = _resume_length_weight(fs.position, goal.position, lim.max_curvature)
+    r = replan_avoidance(fs, goal, obs, lim, config=GradientConfig(length_weight=w))
+    assert r.feasible, r.reason
+    dense_check(r, obs, lim, start_curvature=0.04934, start=fs, goal=goal)
+    lower = _dubins_length(fs, goal, 1 / lim.max_curvature)
+    assert lower <= r.length <= 1.1 * lower
 
 
 def test_quick_pass_solves_the_configs_problem():
@@ -487,3 +529,36 @@ def test_float64_recheck_of_single_precision_results(gradient_result):
         host=True,
     )
     assert "G2" in _float64_recheck(gradient_result, bent, [BOX], LIMITS)
+
+
+def test_3d_figure_draws_each_box_band_where_the_path_crosses_it(tmp_path):
+    # a straight 3D leg at 10 m along y over a pop-up cube whose footprint spans
+    # y in [17, 23]: the altitude panel's band covers distances 17..23 and the
+    # cube's heights 7..13 (the figure is independent of the replanner)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from phjax import spatial_hermite
+    from phjax.avoidance import FlightResult
+    from phjax.avoidance._plots import _altitude_profiles, save_figures
+    from phjax.avoidance._simulate import _stack_segments
+
+    leg = spatial_hermite(jnp.array([0.0, 0.0, 10.0]), jnp.array([0.0, 40.0, 0.0]),
+                          jnp.array([0.0, 40.0, 10.0]), jnp.array([0.0, 40.0, 0.0]))
+    path = _stack_segments([leg])
+    res = FlightResult(names=("UAV1",), flown=(path,), events=(), replans=(),
+                       joins=(), arrival_times=np.array([20.0]), arrival_spread=0.0,
+                       min_clearance=np.array([3.0]), feasible=True)
+    sc = builtin_scenario("avoid-3d")
+    pop = parse_popups(sc.sections["popups"], 3)
+    fig, ax = plt.subplots()
+    _altitude_profiles(ax, res, pop, [], jnp.linspace(0.0, 1.0, 2001))
+    (band,) = ax.collections
+    (x0, y0), (x1, y1) = band.get_paths()[0].get_extents().get_points()
+    plt.close(fig)
+    assert abs(x0 - 17.0) < 0.05 and abs(x1 - 23.0) < 0.05
+    assert (y0, y1) == (7.0, 13.0)
+    save_figures(sc, res, str(tmp_path))
+    assert (tmp_path / "paths.png").stat().st_size > 10_000

@@ -78,6 +78,12 @@ _DUBINS = ROUTE_NAMES.index("dubins")
 #: turning radius of the Dubins guide, in units of 1/κmax (room for the PH
 #: quintics' curvature to exceed the arcs' before the solve tightens them)
 DUBINS_RADIUS = 1.2
+#: the aimed lead-in node's place on the segment from the current position to
+#: an initialisation's node (0.3–0.5 measured alike on batches (b) and (c))
+LEAD_FRACTION = 0.4
+#: routes whose initialisations also get the aimed lead-in (sideways, over/under)
+_AIMED = tuple(ROUTE_NAMES.index(r) for r in (
+    "left", "right", "left-wide", "right-wide", "over", "under"))
 
 
 @functools.partial(
@@ -558,8 +564,10 @@ def _dubins_guide(case):
 def _initial_points(case):
     """``(B, dim)`` node positions, ``(B, dim)`` node directions, ``(B,)`` route
     codes, ``(B,)`` validity (corridors need two real obstacles), and the
-    lead-in nodes' positions and directions ``(B, dim)`` (a straight lead-in
-    along the current heading, except on the Dubins guide)."""
+    lead-in nodes' positions and directions ``(B, dim)``: straight ahead
+    along the current heading, plus for the sideways and over/under nodes a
+    copy whose lead-in lies on the way to the node, aimed at it (the Dubins
+    guide has its own)."""
     dim = case.dim
     dtype = case.start.dtype
     lo, hi, m = case.obstacle_lo, case.obstacle_hi, case.obstacle_mask
@@ -608,9 +616,24 @@ def _initial_points(case):
             codes.append(_CORRIDOR)
             valid.append(m[i] & m[j])
     del p
+    # two lead-in rules: straight ahead along the current heading (it keeps
+    # the current curvature's turn), and for the sideways and over/under
+    # nodes also one on the way to the node, aimed at it (the first segment
+    # turns towards the avoidance point). With the straight lead-in alone a
+    # pop-up dead ahead of a straight leg leaves the middle segment an S with
+    # large curvature jumps at both joins, and the solve fails or loops
+    # (README, batch (c)); with the aimed one alone a replan from a curving
+    # flight is longer (avoid-table-6-1 in flight: 42.2 m against 38.7 m).
     leads = [case.start + 0.2 * safe_norm(q - case.start) * case.start_direction
              for q in pts]
     lead_dirs = [case.start_direction] * len(pts)
+    for i in [i for i, c in enumerate(codes) if c in _AIMED]:
+        pts.append(pts[i])
+        dirs.append(dirs[i])
+        codes.append(codes[i])
+        valid.append(valid[i])
+        leads.append(case.start + LEAD_FRACTION * (pts[i] - case.start))
+        lead_dirs.append(safe_normalize(pts[i] - case.start))
     a, da, b, db = _dubins_guide(case)
     pts.append(b)
     dirs.append(db)
