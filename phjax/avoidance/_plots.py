@@ -17,7 +17,8 @@ def _box(ax, lo, hi, **kw):
 
 
 def save_figures(scenario, res, out, *, gif=False):
-    """Write ``paths.png`` and ``curvature.png`` (and ``flight.gif``) to ``out``."""
+    """Write ``paths.png`` (in 3D with altitude profiles beside the top view)
+    and ``curvature.png`` (and ``flight.gif``) to ``out``."""
     import jax.numpy as jnp
     import matplotlib
 
@@ -29,11 +30,16 @@ def save_figures(scenario, res, out, *, gif=False):
     from ._simulate import parse_popups
 
     t = jnp.linspace(0.0, 1.0, 200)
-    fig, ax = plt.subplots(figsize=(6, 6))
+    popups = parse_popups(scenario.sections.get("popups"), scenario.dimension)
+    if scenario.dimension == 3:  # top view and altitude profiles
+        fig, (ax, side) = plt.subplots(1, 2, figsize=(11, 6),
+                                       gridspec_kw={"width_ratios": [1, 1.4]})
+    else:
+        fig, ax = plt.subplots(figsize=(6, 6))
     for ob in scenario.obstacles:
         if not ob.is_ball:
             _box(ax, ob.min, ob.max, color="0.5", alpha=0.6)
-    for p in parse_popups(scenario.sections.get("popups"), scenario.dimension):
+    for p in popups:
         ob = p.obstacle
         if ob.is_ball:
             ax.add_patch(
@@ -52,7 +58,11 @@ def save_figures(scenario, res, out, *, gif=False):
         ax.plot(pts[:, 0], pts[:, 1], label=name)
     ax.set_aspect("equal")
     ax.legend(loc="best")
-    ax.set_title("flown paths, pop-ups (red), descriptions (dashed), detections (^)")
+    ax.set_title("flown paths, pop-ups (red), descriptions (dashed), detections (^)",
+                 fontsize=9)
+    if scenario.dimension == 3:
+        _altitude_profiles(side, res, popups, scenario.obstacles, t)
+        fig.tight_layout()
     save_figure(fig, os.path.join(out, "paths.png"), dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -90,3 +100,29 @@ def save_figures(scenario, res, out, *, gif=False):
             os.path.join(out, "flight.gif"), writer=PillowWriter(fps=10)
         )
         plt.close(fig)
+
+
+def _altitude_profiles(ax, res, popups, known, t):
+    """Altitude against distance flown; each box's height band (pop-ups red,
+    known grey) over the stretch where the path is above or below its footprint."""
+    from .. import evaluate
+
+    boxes = [(np.asarray(ob.min), np.asarray(ob.max), colour)
+             for ob, colour in [(p.obstacle, "tab:red") for p in popups]
+             + [(o, "0.5") for o in known] if not ob.is_ball]
+    for k, (name, path) in enumerate(zip(res.names, res.flown, strict=False)):
+        pts = np.asarray(evaluate(path, t)).reshape(-1, 3)
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0),
+                                                            axis=1))])
+        line = ax.plot(s, pts[:, 2], label=name)[0]
+        for lo, hi, colour in boxes:
+            over = np.all((pts[:, :2] >= lo[:2]) & (pts[:, :2] <= hi[:2]), axis=1)
+            if over.any():
+                a, b = s[over].min(), s[over].max()
+                ax.fill_between([a, b], lo[2], hi[2], color=colour, alpha=0.35,
+                                ec=line.get_color(), lw=1.0 + k)
+    ax.set_xlabel("distance flown [m]")
+    ax.set_ylabel("altitude [m]")
+    ax.set_title("altitude; boxes below or above the path (edged in its colour)",
+                 fontsize=9)
+    ax.legend(loc="best")
