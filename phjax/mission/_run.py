@@ -419,16 +419,25 @@ def _lengths(segs):
 
 
 #: Weight of length against bending energy in the return legs' replan
-#: (``GradientConfig.length_weight``; 1 in-flight): a tracker often ends
-#: heading away from its goal, and the energy-first objective then prefers a
-#: wide loop to a tight U-turn (the mission's return legs were 1.5-2.6 times
-#: their Dubins length; 30 brings them within 1.2).
-RESUME_LENGTH_WEIGHT = 30.0
+#: (``GradientConfig.length_weight``; 1 in-flight), in units of
+#: ``(κmax chord)²``: the objective is ``E chord + w L / chord``, and a turn of
+#: radius ``r`` trades ``dE/dr = -π/r²`` against ``dL/dr ≈ π - 2``, so the
+#: shorter, tighter path wins when ``w ≳ 2.75 (chord / r)²``. A tracker often
+#: ends heading away from its goal ~200 m off; a fixed weight of 30 then chose
+#: a wide loop (345 m where the Dubins bound is 239 m); this scale gives
+#: 1.05-1.07 times the Dubins length.
+RESUME_LENGTH_SCALE = 3.0
+
+
+def _resume_length_weight(start, goal, max_curvature):
+    """``GradientConfig.length_weight`` of a return leg (at least 30)."""
+    chord = float(np.linalg.norm(np.asarray(goal) - np.asarray(start)))
+    return max(30.0, RESUME_LENGTH_SCALE * (max_curvature * chord) ** 2)
 
 
 def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     """Replan each tracker from its final pose to its goal (G²), shortest
-    first (``RESUME_LENGTH_WEIGHT``); fly the legs through the pop-ups nobody
+    first (:func:`_resume_length_weight`); fly the legs through the pop-ups nobody
     has located yet."""
     from ..avoidance import (
         AvoidanceLimits,
@@ -456,7 +465,9 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
                                     obstacles, lim, method=cfg.avoid_method,
                                     obstacle_capacity=max(4, len(obstacles)),
                                     config=GradientConfig(
-                                        length_weight=RESUME_LENGTH_WEIGHT)))
+                                        length_weight=_resume_length_weight(
+                                            p, veh[i].goal.position,
+                                            lim.max_curvature))))
     legs = [_segments(r.curves, r.segment_mask) for r in res]
     popups = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
     left = [k for k in range(len(popups)) if k not in located]
