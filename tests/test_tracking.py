@@ -418,6 +418,17 @@ def test_ch7_experiment_quick(tmp_path):
     files = mod.plot(res, str(tmp_path))
     assert (tmp_path / "table.md").exists()
     assert all(os.path.exists(f) for f in files)
+    # the variants script: the same shapes (two UAVs, 16 steps, 2 runs), one compile
+    spec = importlib.util.spec_from_file_location(
+        "tracking_variants", os.path.join(os.path.dirname(path), "tracking_variants.py"))
+    var = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(var)
+    fast = var.variant(var.VARIANTS["UAV 20 m/s, kmax 0.05"])
+    assert [v.speed for v in fast.vehicles] == [20.0, 20.0]
+    assert [v.max_curvature for v in fast.vehicles] == [0.05, 0.05]
+    out = var.run(quick=True)
+    assert len(out) == 2 and all(r["feasible"] for rows in out.values() for r in rows)
+    assert "| UAV 20 m/s, kmax 0.05 | gradient |" in var.table(out)
 
 
 def test_relaxing_fallback_and_arc_primitives_are_exactly_g2_and_bounded():
