@@ -82,13 +82,16 @@ def run(quick: bool = False, runs: int = 4) -> dict:
 def table(results: dict) -> str:
     lines = ["| variant | method | coverage >= 1 | coverage >= 2 | RMSE [m] | "
              "certified |", "|---|---|---|---|---|---|"]
+
+    def rng(rows, k):
+        return f"{min(r[k] for r in rows):.3f}–{max(r[k] for r in rows):.3f}"
+
     for key, rows in results.items():
         name, m = key.rsplit("/", 1)
-        rng = lambda k: (f"{min(r[k] for r in rows):.3f}–"  # noqa: E731
-                         f"{max(r[k] for r in rows):.3f}")
         ok = all(r["feasible"] for r in rows)
-        lines.append(f"| {name} | {m} | {rng('coverage_one')} | {rng('coverage_two')} "
-                     f"| {rng('rmse_m')} | {'yes' if ok else 'NO'} |")
+        lines.append(f"| {name} | {m} | {rng(rows, 'coverage_one')} | "
+                     f"{rng(rows, 'coverage_two')} | {rng(rows, 'rmse_m')} | "
+                     f"{'yes' if ok else 'NO'} |")
     return "\n".join(lines) + "\n"
 
 

@@ -420,7 +420,8 @@ def test_ch7_experiment_quick(tmp_path):
     assert all(os.path.exists(f) for f in files)
     # the variants script: the same shapes (two UAVs, 16 steps, 2 runs), one compile
     spec = importlib.util.spec_from_file_location(
-        "tracking_variants", os.path.join(os.path.dirname(path), "tracking_variants.py"))
+        "tracking_variants",
+        os.path.join(os.path.dirname(path), "tracking_variants.py"))
     var = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(var)
     fast = var.variant(var.VARIANTS["UAV 20 m/s, kmax 0.05"])
