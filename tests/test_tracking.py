@@ -383,7 +383,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 def test_chase_params_are_data_not_static():
     p = ChaseParams.create(lead_time=1.0)
     leaves = jax.tree_util.tree_leaves(p)
-    assert len(leaves) == 11
+    assert len(leaves) == 12
     assert all(isinstance(x, jnp.ndarray) for x in leaves)
     raw = _to_raw(p)
     back = _from_raw(raw, p)
@@ -462,3 +462,41 @@ def test_relaxing_fallback_and_arc_primitives_are_exactly_g2_and_bounded():
         np.testing.assert_allclose(screen, exact, rtol=1e-6, atol=1e-12)
         # the fallback never exceeds the curvature it starts with
         assert exact[0].max() <= abs(k0) + 1e-12
+
+
+def test_footprint_matches_a_numpy_frustum_scan_and_classifies_wide_turns(scenario):
+    """The ground footprint's along-track length and across-track half-width
+    (:func:`footprint`) against a 1 cm scan of ground points through an
+    independent NumPy frustum check; the built-in UAVs chase (turning diameter
+    20 m, footprints 45 / 57 m), a 20 m/s UAV with κmax 0.05 orbits."""
+    from phjax.tracking._loop import footprint, wide_turning
+
+    cfg = parse_tracking(scenario)
+    cam = cfg.cameras.camera()
+    tilt = math.radians(cfg.cameras.tilt_deg)
+    pb = tracking_problem(scenario, cfg)
+    Lf, W = (np.asarray(x) for x in jax.jit(footprint)(pb))
+    K, Wpx, Hpx = np.asarray(cam.K), float(cam.width), float(cam.height)
+    t, w = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    opt = math.cos(tilt) * t - math.sin(tilt) * w
+    up = math.sin(tilt) * t + math.cos(tilt) * w
+    R = np.stack([-np.array([0.0, 1.0, 0.0]), -up, opt], -1)  # camera axes in W
+
+    def visible(pts, h):
+        x = (pts - np.array([0.0, 0.0, h])) @ R
+        px = x @ K.T
+        u, v = px[:, 0] / x[:, 2], px[:, 1] / x[:, 2]
+        return (x[:, 2] > 0) & (u >= 0) & (u <= Wpx) & (v >= 0) & (v <= Hpx)
+
+    s = np.arange(-100.0, 100.0, 0.01)
+    for i, h in enumerate(np.asarray(pb.altitude) - float(pb.ground_z)):
+        along = s[visible(np.stack([s, 0 * s, 0 * s], -1), h)]
+        np.testing.assert_allclose(Lf[i], along.max() - along.min(), atol=0.02)
+        x_axis = h / math.tan(tilt)  # where the optical axis meets the ground
+        across = s[visible(np.stack([0 * s + x_axis, s, 0 * s], -1), h)]
+        np.testing.assert_allclose(W[i], across.max(), atol=0.02)
+    assert not np.asarray(wide_turning(pb)).any()
+    fast = _with(scenario, defaults={"speed": 20.0, "max_curvature": 0.05})
+    assert np.asarray(wide_turning(tracking_problem(fast, parse_tracking(fast)))).all()
+    assert preset_params("gradient", cfg).orbit_wide == 1.0
+    assert preset_params("thesis", cfg).orbit_wide == 0.0

@@ -41,7 +41,8 @@ PRESETS = {
     "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                    mag_floor=3.0, end_length=2.0),
     "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
-                  mag_floor=3.0, end_length=2.0, vis_weight=2.0, rule_bonus=0.5),
+                  mag_floor=3.0, end_length=2.0, vis_weight=2.0, rule_bonus=0.5,
+                  orbit_wide=1.0),
 }
 
 

@@ -77,7 +77,7 @@ METHODS = ("thesis", "orbit", "gradient")
     jax.tree_util.register_dataclass,
     data_fields=["lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
                  "end_length", "orbit_radius", "look_in", "orbit_mix", "vis_weight",
-                 "rule_bonus"],
+                 "rule_bonus", "orbit_wide"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +105,14 @@ class ChaseParams:
     ``"orbit"``). ``rule_bonus`` large and ``vis_weight = 0``: the rule whenever
     its extension passes the curvature screen. Both act through a discrete
     choice, so they are not tuned by gradient.
+
+    ``orbit_wide > 0.5`` switches the swarm to the orbit rule (keeping the
+    method's selection) when some UAV turns too wide to chase: its turning
+    diameter ``2/κ_max`` is at least :data:`WIDE_FRACTION` of its camera's
+    along-track ground footprint, so that the turn after an overflight takes
+    the target out of view (:func:`wide_turning`); the orbit radius is then
+    capped to fit across the footprint, ``min(orbit_radius, 0.75 W)`` but at
+    least ``1.2/κ_max``.
     """
 
     lead_time: jax.Array
@@ -118,16 +126,19 @@ class ChaseParams:
     orbit_mix: jax.Array
     vis_weight: jax.Array
     rule_bonus: jax.Array
+    orbit_wide: jax.Array
 
     @classmethod
     def create(cls, *, lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                mag_floor=3.0, end_length=2.0, orbit_radius=30.0, look_in=0.0,
-               orbit_mix=0.0, vis_weight=0.0, rule_bonus=1e3, dtype=None):
+               orbit_mix=0.0, vis_weight=0.0, rule_bonus=1e3, orbit_wide=0.0,
+               dtype=None):
         dt = jnp.result_type(float) if dtype is None else dtype
         vals = dict(lead_time=lead_time, look_gain=look_gain, heading_gain=heading_gain,
                     mag_gain=mag_gain, mag_floor=mag_floor, end_length=end_length,
                     orbit_radius=orbit_radius, look_in=look_in, orbit_mix=orbit_mix,
-                    vis_weight=vis_weight, rule_bonus=rule_bonus)
+                    vis_weight=vis_weight, rule_bonus=rule_bonus,
+                    orbit_wide=orbit_wide)
         return cls(**{k: jnp.asarray(v, dt) for k, v in vals.items()})
 
     def to_dict(self) -> dict:
@@ -244,9 +255,44 @@ def _on_ground(z, Rz, ground_z, var):
     return z2, 0.5 * (R2 + R2.T)
 
 
-def _orbit_goal(params, aim, vel, p, V, horizon):
-    """Two poses ahead on the Lyapunov guidance vector field around ``aim``."""
-    R = params.orbit_radius
+#: A UAV turns "wide" (``ChaseParams.orbit_wide``) when its turning diameter is
+#: at least this fraction of its camera's along-track ground footprint.
+WIDE_FRACTION = 0.55
+
+
+def footprint(pb):
+    """Along-track length ``Lf`` and across-track half-width ``W`` [m] of the
+    camera's ground footprint (flat ground, level flight, principal point at
+    the image centre): ``Lf = h (cot(ζ − φ) − cot(ζ + φ))`` with ``φ`` the
+    half field of view along the image's y axis (along track), ``∞`` when
+    ``ζ ≤ φ`` (the footprint reaches the horizon); ``W = h tan(φx) / sin ζ``
+    at the optical axis."""
+    cam = pb.camera
+    h = pb.altitude - pb.ground_z
+    phi = jnp.arctan(0.5 * cam.height / cam.K[1, 1])
+    phx = jnp.arctan(0.5 * cam.width / cam.K[0, 0])
+    z = pb.tilt
+    ahead = z - phi
+    cot = lambda a: jnp.cos(a) / jnp.sin(a)  # noqa: E731
+    safe = jnp.where(ahead > 1e-3, ahead, 1.0)
+    Lf = jnp.where(ahead > 1e-3, h * (cot(safe) - cot(z + phi)), jnp.inf)
+    return Lf, h * jnp.tan(phx) / jnp.maximum(jnp.sin(z), 1e-3)
+
+
+def wide_turning(pb):
+    """Whether the UAVs of ``pb`` turn too wide to chase: a turning diameter
+    ``2/κ_max >=`` :data:`WIDE_FRACTION` ``· Lf`` (:func:`footprint`), on a
+    footprint that holds at least four acquisition steps ``Lf >= 4 V Δt`` (on a
+    smaller one the orbit's coarse steps lose the target: at 20-25 m altitude
+    it covered worse than the chase)."""
+    Lf, _ = footprint(pb)
+    return (2.0 / pb.max_curvature >= WIDE_FRACTION * Lf) & (
+        Lf >= 4.0 * pb.speed * pb.dt)
+
+
+def _orbit_goal(aim, vel, p, V, horizon, R):
+    """Two poses ahead on the Lyapunov guidance vector field of radius ``R``
+    around ``aim``."""
 
     def field(r):
         rho2 = jnp.sum(r * r)
@@ -267,16 +313,20 @@ def _orbit_goal(params, aim, vel, p, V, horizon):
     return m, safe_atan2(vm[1], vm[0]), e, safe_atan2(ve[1], ve[0])
 
 
-def _goal(orbit, params, est, p, psi, V, dt, kmax, look):
+def _goal(orbit, params, est, p, psi, sub, look, wide):
     """Intermediate and end pose plus nominal magnitudes for one UAV: the chase
-    rule's, or (``orbit`` true, an array so that all methods share a compile)
-    the stand-off orbit's."""
+    rule's, or (``orbit`` true, an array so that all methods share a compile;
+    or ``wide``, the swarm turns too wide to chase) the stand-off orbit's."""
+    V, dt, kmax = sub.speed, sub.dt, sub.max_curvature
     aim = est[:2] + params.lead_time * est[3:5]
     floor = params.mag_floor / kmax
     D = params.end_length * V * dt
-    om, opsim, oe, opsie = _orbit_goal(params, aim, est[3:5], p, V, 2.0 * D / V)
+    _, W = footprint(sub)
+    R = jnp.where(wide, jnp.maximum(jnp.minimum(params.orbit_radius, 0.75 * W),
+                                    1.2 / kmax), params.orbit_radius)
+    om, opsim, oe, opsie = _orbit_goal(aim, est[3:5], p, V, 2.0 * D / V, R)
     opsim, opsie = opsim + params.look_in, opsie + params.look_in  # CCW field
-    orbit = orbit | (params.orbit_mix > 0.5)
+    orbit = orbit | (params.orbit_mix > 0.5) | wide
     diff = aim - p
     bearing = safe_atan2(diff[1], diff[0])
     psim = psi + params.heading_gain * _wrap(bearing - psi)
@@ -331,7 +381,7 @@ def _bernstein5(ts, dtype):
     return jnp.stack([comb(5, k) * (1 - t) ** (5 - k) * t**k for k in range(6)], -1)
 
 
-def _candidates(orbit, params, pb, est, p, psi, kappa, look):
+def _candidates(orbit, params, pb, est, p, psi, kappa, look, wide):
     """The candidate bank of one UAV: ``(pre (K, 2, 3, 2), starts (K, 2, 2),
     goal point (2,))``, every plan exactly G² at ``(p, ψ, κ)``.
 
@@ -341,7 +391,7 @@ def _candidates(orbit, params, pb, est, p, psi, kappa, look):
     last the relaxing fallback (:func:`relax_plan`, feasible by construction).
     """
     V, dt, kmax = pb.speed, pb.dt, pb.max_curvature
-    m, psim, e, psie, lam = _goal(orbit, params, est, p, psi, V, dt, kmax, look)
+    m, psim, e, psie, lam = _goal(orbit, params, est, p, psi, pb, look, wide)
     pg, _, _ = g2_extension(p, psi, kappa, m, psim, e, psie, lam, iters=pb.newton_iters)
     pg, sg = g2_chain(p, pg, kappa)
     step = V * dt
@@ -389,7 +439,9 @@ def _select(orbit, params, pb, est, p, psi, kappa, look, i_v, force):
     curvature screen; the relaxing fallback when none does. Returns the plan,
     the chosen index and the screened ``max |κ|`` of the bank."""
     sub = _agent(pb, i_v)
-    pre, starts, m = _candidates(orbit, params, sub, est, p, psi, kappa, look)
+    # one rule for the whole swarm (mixed chasers and orbiters covered worse)
+    wide = (params.orbit_wide > 0.5) & jnp.all(wide_turning(pb))
+    pre, starts, m = _candidates(orbit, params, sub, est, p, psi, kappa, look, wide)
     K = pre.shape[0]
     # screen what can be flown this interval: segment A, and B when A is shorter
     # than V Δt (the rest of the plan is replaced at the next acquisition)
