@@ -231,6 +231,47 @@ def test_flown_paths_respect_the_curvature_bound(noisy):
     assert noisy.metrics["feasible"]
 
 
+def _np_positions_at_times(res, run, samples=400, per_step=20):
+    """Each UAV's position ``(T·per_step, N, 3)`` at equal times, from the flown
+    pieces alone: dense Bézier samples, arc length by chords, airspeed."""
+    from math import comb
+
+    t = np.linspace(0.0, 1.0, samples)
+    B = np.stack([comb(5, k) * (1 - t) ** (5 - k) * t**k for k in range(6)], -1)
+    T, N = res.pieces.shape[1], res.pieces.shape[2]
+    out = np.zeros((T * per_step, N, 3))
+    for i in range(N):
+        pts = np.concatenate([B @ cp for cp in res.pieces[run, :, i][
+            res.piece_mask[run, :, i]]])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0),
+                                                            axis=1))])
+        want = np.arange(T * per_step) * (s[-1] / (T * per_step))
+        out[:, i] = np.stack([np.interp(want, s, pts[:, d]) for d in range(3)], -1)
+    return out
+
+
+def test_uavs_at_one_altitude_keep_their_separation(scenario):
+    """Two UAVs at the same altitude closing on the target: the choice keeps
+    the sum of their safety radii at every instant (an independent dense check
+    of the flown pieces at equal times), and the constraint was active (they
+    came within the buffer)."""
+    d = scenario.to_dict()
+    for v in d["vehicles"]:
+        for end in ("start", "goal"):
+            v[end]["position"][2] = 40.0
+    same = Scenario.from_dict(d)
+    need = 2 * 2.0
+    for method in ("thesis", "gradient"):
+        res = track_target(same, method=method, runs=RUNS, steps=STEPS,
+                           key=jr.PRNGKey(1), start_curvature=KAPPA0)
+        assert res.metrics["feasible"] and res.metrics["min_separation"] >= 0.0
+        for r in range(RUNS):
+            x = _np_positions_at_times(res, r)
+            dist = np.linalg.norm(x[:, 0] - x[:, 1], axis=-1)
+            assert dist.min() >= need - 1e-3, (method, r, dist.min())
+        assert res.metrics["min_separation"] <= 4.0  # the choice had to give way
+
+
 def test_start_curvature_is_honoured_g2(scenario, noisy):
     starts = np.asarray([v.start.position for v in scenario.vehicles])
     heads = [math.atan2(v.start.direction[1], v.start.direction[0])

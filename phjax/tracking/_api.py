@@ -243,6 +243,10 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
         "converged_runs": float(np.mean(np.isfinite(conv))),
         "nees_mean": float(np.mean(steps["nees"][:, settle])),
         "min_separation": float(np.min(steps["min_sep"])),
+        # UAV-steps at which no candidate kept the separation (the least
+        # violating flew): 0 when every choice was separated
+        "unseparated_choices": int(np.sum(steps["cornered"])) if "cornered" in steps
+        else 0,
         "max_comm_distance": float(np.max(steps["max_comm"])),
         "comm_violations": comm_viol,
         "max_curvature": float(np.max(flown_k)),

@@ -45,8 +45,8 @@ from ..geometry._curve import (
 from ..geometry._differential import energy_fixed
 from ..geometry._hermite import csqrt
 
-__all__ = ["flown_pieces", "g2_extension", "heading_vector", "plan_end", "plan_pose",
-           "segment_lengths"]
+__all__ = ["flown_pieces", "g2_extension", "heading_vector", "plan_end", "plan_points",
+           "plan_pose", "segment_lengths"]
 
 _SIGNS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
 
@@ -266,6 +266,12 @@ def plan_pose(pre, starts, s):
     ha, ka = _heading_curvature(pre[0], ta)
     hb, kb = _heading_curvature(pre[1], tb)
     return (jnp.where(in_b, pb, pa), jnp.where(in_b, hb, ha), jnp.where(in_b, kb, ka))
+
+
+def plan_points(pre, starts, s):
+    """Positions ``(S, 2)`` at arc lengths ``s`` ``(S,)`` of a two-segment plan
+    (clipped to the plan)."""
+    return jax.vmap(lambda x: plan_pose(pre, starts, x)[0])(s)
 
 
 def plan_end(pre, starts):

@@ -60,6 +60,7 @@ from ._chase import (
     g2_extension,
     heading_vector,
     plan_end,
+    plan_points,
     plan_pose,
     relax_plan,
     safe_atan2,
@@ -98,7 +99,7 @@ class ChaseParams:
     (0: the plain guidance field, whose tangent heading puts the target abeam,
     at the footprint's edge).
 
-    Selection among the candidate bank (see :func:`_select`): a candidate's
+    Selection among the candidate bank (see :func:`_scored_bank`): a candidate's
     score is its pursuit of the rule's intermediate point, plus ``rule_bonus``
     for the rule's own G² extension, plus ``vis_weight`` times the fraction of
     its samples from which the filter's predicted target is in view (not for
@@ -434,10 +435,21 @@ def _kappa_at_t(pre, t):
     return _kappa_at(pre, t)
 
 
-def _select(orbit, params, pb, est, p, psi, kappa, look, i_v, force):
-    """Choose one candidate per the method's score among those passing the
-    curvature screen; the relaxing fallback when none does. Returns the plan,
-    the chosen index and the screened ``max |κ|`` of the bank."""
+#: Times at which the separation of the UAVs' chosen plans is checked, as
+#: fractions of the acquisition interval (the flown part and half the next).
+SEPARATION_TIMES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+#: Extra separation kept beyond the sum of safety radii, as a fraction of the
+#: two UAVs' summed step lengths ``(V_i + V_j) Δt`` (room for the next replan).
+SEPARATION_BUFFER = 0.2
+#: Sweeps of the UAVs' choice (:func:`_choose`).
+SEPARATION_SWEEPS = 2
+
+
+def _scored_bank(orbit, params, pb, est, p, psi, kappa, look, i_v):
+    """The candidate bank of one UAV with its scores (``-inf`` where the
+    curvature screen fails; the relaxing fallback always passes), the screened
+    ``max |κ|`` and the plans' positions at :data:`SEPARATION_TIMES`
+    ``(K, S, 2)``."""
     sub = _agent(pb, i_v)
     # one rule for the whole swarm (mixed chasers and orbiters covered worse)
     wide = (params.orbit_wide > 0.5) & jnp.all(wide_turning(pb))
@@ -476,9 +488,43 @@ def _select(orbit, params, pb, est, p, psi, kappa, look, i_v, force):
     vis = vis + good.astype(vis.dtype)
     score = score + jnp.where(orbit, 0.0, params.vis_weight) * vis
     score = jnp.where(ok, jax.lax.stop_gradient(score), -jnp.inf)
-    # ``force >= 0`` replays a recorded choice (gradient checks at fixed choices)
-    k = jax.lax.stop_gradient(jnp.where(force >= 0, force, jnp.argmax(score)))
-    return pre[k], starts[k], k, kchk[k]
+    s = step * jnp.asarray(SEPARATION_TIMES, pre.dtype)
+    pts = jax.vmap(plan_points, (0, 0, None))(pre, starts, s)
+    return pre, starts, score, kchk, jax.lax.stop_gradient(pts)
+
+
+def _choose(pb, score, pts, alive, force):
+    """One candidate per UAV, in index order: the best-scored among those that
+    keep ``Rs_i + Rs_j`` plus :data:`SEPARATION_BUFFER` from every alive UAV
+    already chosen at each of :data:`SEPARATION_TIMES` (3D distance: the UAVs
+    fly at their own altitudes); when none does, the screened candidate that
+    violates least. :data:`SEPARATION_SWEEPS` sweeps (Gauss–Seidel): from the
+    second on, each UAV re-chooses against every other UAV's latest choice, so
+    the first ones give way too. ``force >= 0`` replays a recorded choice.
+    Returns ``(N,)`` indices and whether each UAV had a separated candidate."""
+    N = score.shape[0]
+    p3 = jnp.concatenate([pts, jnp.broadcast_to(
+        pb.altitude[:, None, None, None], pts.shape[:-1] + (1,))], -1)  # (N,K,S,3)
+    need = (pb.safety_radius[:, None] + pb.safety_radius[None, :]
+            + SEPARATION_BUFFER * (pb.speed[:, None] + pb.speed[None, :]) * pb.dt)
+
+    def one(carry, i):
+        sel, done = carry  # (N, S, 3) chosen plans' positions, (N,) chosen yet
+        d = safe_norm(p3[i][:, None] - sel[None])  # (K, N, S)
+        margin = jnp.min(d, -1) - need[i]  # (K, N)
+        other = done & alive & (jnp.arange(N) != i)
+        worst = jnp.min(jnp.where(other, margin, jnp.inf), -1)  # (K,)
+        ok = jnp.isfinite(score[i])
+        safe = ok & (worst >= 0)
+        k = jnp.where(jnp.any(safe), jnp.argmax(jnp.where(safe, score[i], -jnp.inf)),
+                      jnp.argmax(jnp.where(ok, worst, -jnp.inf)))
+        k = jnp.where(force[i] >= 0, force[i], k)
+        return (sel.at[i].set(p3[i, k]), done.at[i].set(True)), (k, jnp.any(safe))
+
+    init = (jnp.zeros(p3.shape[:1] + p3.shape[2:], p3.dtype), jnp.zeros(N, bool))
+    order = jnp.concatenate([jnp.arange(N)] * SEPARATION_SWEEPS)
+    _, (k, safe) = jax.lax.scan(one, init, order)
+    return jax.lax.stop_gradient(k[-N:]), safe[-N:]
 
 
 def _agent(pb, i):
@@ -570,8 +616,10 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
 
         # plan from the current pose (receding horizon): choose a candidate,
         # fly V Δt of it; every flown joint is exactly G² by construction
-        sel = functools.partial(_select, orbit, params, pb, x)
-        pre, starts, chosen, kscreen = jax.vmap(sel)(p, psi, kappa, look, idx, force_k)
+        bank = functools.partial(_scored_bank, orbit, params, pb, x)
+        pre, starts, score, kchk, pts = jax.vmap(bank)(p, psi, kappa, look, idx)
+        chosen, separated = _choose(pb, score, pts, alive, force_k)
+        pre, starts, kscreen = pre[idx, chosen], starts[idx, chosen], kchk[idx, chosen]
         pieces, pstarts, pmask = jax.vmap(flown_pieces)(
             pre, starts, jnp.zeros(N, dt_), step_len)
         p2, psi2, kappa2 = jax.vmap(plan_pose)(pre, starts, step_len)
@@ -606,6 +654,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
             short=(jnp.sum(lens, -1) < step_len) & alive,
             extended=alive, plan_length=jnp.sum(lens, -1),
             chosen=chosen, rule_used=(chosen == 0) & alive,
+            cornered=~separated & alive,
             fallback=(chosen == n_cand - 1) & alive,
             soft_one=p_one, soft_two=p_two, curv_pen=jnp.sum(curv_excess * alive),
             sep_pen=sep_pen, comm_pen=comm_pen, trace_pos=jnp.trace(P[:3, :3]),
