@@ -8,12 +8,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
-from hypothesis import strategies as st
-from jax.test_util import check_grads
-from scipy.optimize import minimize_scalar
-
-import phjax as P
 from helpers import (
     bezier_derivs,
     generic_curvature,
@@ -23,6 +17,12 @@ from helpers import (
     random_rotation_3d,
     rotation_2d,
 )
+from hypothesis import assume, example, given, settings
+from hypothesis import strategies as st
+from jax.test_util import check_grads
+from scipy.optimize import minimize_scalar
+
+import phjax as P
 
 N_EX = int(os.environ.get("PHJAX_EXAMPLES", "200"))
 coord = st.floats(-50, 50)
@@ -184,8 +184,15 @@ def _check_exact_max(c, f, fmax, rtol=1e-9):
     np.testing.assert_allclose(f(np.array([float(tpar)]))[0], got, rtol=rtol, atol=atol)
 
 
+_LINE = (np.zeros(3), np.array([2.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0]),
+         np.array([2.0, 0.0, 0.0]), (0.0, 0.0))
+
+
 @settings(deadline=None, max_examples=N_EX)
 @given(data=spatial_data())
+# straight lines (hypothesis found both): curvature is rounding noise there
+@example(data=_LINE)
+@example(data=tuple(x[[2, 1, 0]] if isinstance(x, np.ndarray) else x for x in _LINE))
 def test_spatial_curvature_torsion_match_generic_and_exact_max(data):
     p0, d0, p1, d1, delta = data
     c = P.spatial_hermite(p0, d0, p1, d1, angles=delta)
@@ -194,14 +201,19 @@ def test_spatial_curvature_torsion_match_generic_and_exact_max(data):
     want = generic_curvature(cp, TS)
     np.testing.assert_allclose(k, want, rtol=1e-8, atol=1e-12 * want.max())
     tau = np.asarray(P.torsion(c, TS))
-    want_t = generic_torsion(cp, TS)
-    ok = want > 1e-4 * want.max()  # torsion is undefined at inflections (kappa = 0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # κ = 0 exactly: 0/0
+        want_t = generic_torsion(cp, TS)
+    assert np.all(np.isfinite(tau))
+    # torsion is undefined at inflections (κ = 0) and on straight stretches
+    # (κ at rounding level against the chord's 1/m scale)
+    floor = 1e-8 / np.linalg.norm(p1 - p0)
+    ok = (want > 1e-4 * want.max()) & (want > floor)
     np.testing.assert_allclose(tau[ok], want_t[ok], rtol=1e-7,
                                atol=1e-9 * np.abs(want_t[ok]).max(initial=0.0))
     _check_exact_max(c, lambda t: generic_curvature(cp, t), P.max_curvature)
     # torsion maxima: only where the curve is far from an inflection
     kmin = generic_curvature(cp, np.linspace(0, 1, 2001)).min()
-    if kmin > 1e-3 * want.max():
+    if kmin > 1e-3 * want.max() and kmin > floor:
         # near-inflection torsion peaks are ill-conditioned for the generic
         # oracle itself (cancellation in r' x r''), hence 1e-8 here
         _check_exact_max(c, lambda t: np.abs(generic_torsion(cp, t)), P.max_torsion,
