@@ -108,7 +108,7 @@ class ChaseParams:
     choice, so they are not tuned by gradient.
 
     ``orbit_wide > 0.5`` switches the swarm to the orbit rule (keeping the
-    method's selection) when some UAV turns too wide to chase: its turning
+    method's selection) when every UAV turns too wide to chase: its turning
     diameter ``2/κ_max`` is at least :data:`WIDE_FRACTION` of its camera's
     along-track ground footprint, so that the turn after an overflight takes
     the target out of view (:func:`wide_turning`); the orbit radius is then
@@ -436,7 +436,9 @@ def _kappa_at_t(pre, t):
 
 
 #: Times at which the separation of the UAVs' chosen plans is checked, as
-#: fractions of the acquisition interval (the flown part and half the next).
+#: fractions of the acquisition interval (a plan is clipped at its end): the
+#: flown interval and two more, room to turn away before a conflict (with the
+#: flown interval alone, UAVs closing on one point had no way out left).
 SEPARATION_TIMES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 #: Extra separation kept beyond the sum of safety radii, as a fraction of the
 #: two UAVs' summed step lengths ``(V_i + V_j) Δt`` (room for the next replan).
