@@ -541,3 +541,44 @@ def test_footprint_matches_a_numpy_frustum_scan_and_classifies_wide_turns(scenar
     assert np.asarray(wide_turning(tracking_problem(fast, parse_tracking(fast)))).all()
     assert preset_params("gradient", cfg).orbit_wide == 1.0
     assert preset_params("thesis", cfg).orbit_wide == 0.0
+
+
+def test_choice_keeps_separation_and_range_and_the_first_uav_gives_way():
+    """The separated choice on a hand-made bank (2 UAVs, 3 candidates held at
+    fixed points; need 2 m apart, range 10 m, no buffer): the best-scored
+    candidate meeting both, and when the second UAV has none, the first gives
+    way in the second sweep; screened-out candidates never fly; replays win."""
+    from types import SimpleNamespace
+
+    from phjax.tracking._loop import SEPARATION_TIMES, _choose
+
+    S = len(SEPARATION_TIMES)
+    pb = SimpleNamespace(altitude=jnp.zeros(2), safety_radius=jnp.ones(2),
+                         speed=jnp.zeros(2), dt=jnp.asarray(1.0),
+                         comm_range=jnp.asarray(10.0))
+
+    def bank(x0, x1):  # (N, K, S, 2) positions on the x axis
+        x = jnp.asarray([x0, x1], float)
+        return jnp.stack([x, jnp.zeros_like(x)], -1)[:, :, None].repeat(S, 2)
+
+    alive, free = jnp.ones(2, bool), jnp.full(2, -1)
+    score = jnp.asarray([[3.0, 1.0, 2.0], [3.0, 2.0, 5.0]])
+    # UAV 1: too close (1 m), fine (3 m), out of range (50 m)
+    k, ok = _choose(pb, score, bank([0.0, -5.0, 20.0], [1.0, 3.0, 50.0]), alive, free)
+    assert k.tolist() == [0, 1] and ok.all()
+    # UAV 1 has no candidate clear of UAV 0's best: UAV 0 takes its second
+    # (its third is out of range), and UAV 1 then its best-scored
+    k, ok = _choose(pb, score, bank([0.0, -5.0, 20.0], [1.0, 0.5, -0.5]), alive, free)
+    assert k.tolist() == [1, 2] and ok.all()
+    # screened out (-inf) never flies, even when it is the only separated one
+    s2 = score.at[1, 1].set(-jnp.inf)
+    k, ok = _choose(pb, s2, bank([0.0, 0.0, 0.0], [1.0, 3.0, 0.5]), alive, free)
+    assert k[1] != 1 and not ok[1]
+    assert k[1] == 0  # the least violating of the screened (1 m against 0.5 m)
+    # a dead UAV constrains nobody; replays override the choice
+    k, _ = _choose(pb, score, bank([0.0, -5.0, 20.0], [1.0, 3.0, 50.0]),
+                   jnp.asarray([False, True]), free)
+    assert k[1] == 2
+    k, _ = _choose(pb, score, bank([0.0, -5.0, 20.0], [1.0, 3.0, 50.0]), alive,
+                   jnp.asarray([2, -1]))
+    assert k[0] == 2

@@ -497,23 +497,27 @@ def _scored_bank(orbit, params, pb, est, p, psi, kappa, look, i_v):
 
 def _choose(pb, score, pts, alive, force):
     """One candidate per UAV, in index order: the best-scored among those that
-    keep ``Rs_i + Rs_j`` plus :data:`SEPARATION_BUFFER` from every alive UAV
-    already chosen at each of :data:`SEPARATION_TIMES` (3D distance: the UAVs
-    fly at their own altitudes); when none does, the screened candidate that
-    violates least. :data:`SEPARATION_SWEEPS` sweeps (Gauss–Seidel): from the
-    second on, each UAV re-chooses against every other UAV's latest choice, so
-    the first ones give way too. ``force >= 0`` replays a recorded choice.
-    Returns ``(N,)`` indices and whether each UAV had a separated candidate."""
+    keep ``Rs_i + Rs_j`` plus a buffer (:data:`SEPARATION_BUFFER`) from every
+    alive UAV already chosen, and stay within the communication range ``R_c``
+    less the buffer of each, at every one of :data:`SEPARATION_TIMES` (3D
+    distance: the UAVs fly at their own altitudes; every pair within ``R_c``,
+    stricter than a connected network); when none does, the screened
+    candidate that violates least. :data:`SEPARATION_SWEEPS` sweeps
+    (Gauss–Seidel): from the second on, each UAV re-chooses against every other
+    UAV's latest choice, so the first ones give way too. ``force >= 0``
+    replays a recorded choice. Returns ``(N,)`` indices and whether each UAV
+    had a candidate meeting both."""
     N = score.shape[0]
     p3 = jnp.concatenate([pts, jnp.broadcast_to(
         pb.altitude[:, None, None, None], pts.shape[:-1] + (1,))], -1)  # (N,K,S,3)
-    need = (pb.safety_radius[:, None] + pb.safety_radius[None, :]
-            + SEPARATION_BUFFER * (pb.speed[:, None] + pb.speed[None, :]) * pb.dt)
+    buffer = SEPARATION_BUFFER * (pb.speed[:, None] + pb.speed[None, :]) * pb.dt
+    need = pb.safety_radius[:, None] + pb.safety_radius[None, :] + buffer
+    reach = pb.comm_range - buffer  # every pair within the communication range
 
     def one(carry, i):
         sel, done = carry  # (N, S, 3) chosen plans' positions, (N,) chosen yet
         d = safe_norm(p3[i][:, None] - sel[None])  # (K, N, S)
-        margin = jnp.min(d, -1) - need[i]  # (K, N)
+        margin = jnp.minimum(jnp.min(d, -1) - need[i], reach[i] - jnp.max(d, -1))
         other = done & alive & (jnp.arange(N) != i)
         worst = jnp.min(jnp.where(other, margin, jnp.inf), -1)  # (K,)
         ok = jnp.isfinite(score[i])
