@@ -234,14 +234,13 @@ def test_flown_paths_respect_the_curvature_bound(noisy):
 def _np_positions_at_times(res, run, samples=400, per_step=20):
     """Each UAV's position ``(T·per_step, N, 3)`` at equal times, from the flown
     pieces alone: dense Bézier samples, arc length by chords, airspeed."""
-    from math import comb
+    from helpers import bezier_derivs
 
     t = np.linspace(0.0, 1.0, samples)
-    B = np.stack([comb(5, k) * (1 - t) ** (5 - k) * t**k for k in range(6)], -1)
     T, N = res.pieces.shape[1], res.pieces.shape[2]
     out = np.zeros((T * per_step, N, 3))
     for i in range(N):
-        pts = np.concatenate([B @ cp for cp in res.pieces[run, :, i][
+        pts = np.concatenate([bezier_derivs(cp, t, 0) for cp in res.pieces[run, :, i][
             res.piece_mask[run, :, i]]])
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0),
                                                             axis=1))])

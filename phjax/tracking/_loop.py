@@ -447,14 +447,12 @@ SEPARATION_BUFFER = 0.2
 SEPARATION_SWEEPS = 2
 
 
-def _scored_bank(orbit, params, pb, est, p, psi, kappa, look, i_v):
+def _scored_bank(orbit, params, pb, wide, est, p, psi, kappa, look, i_v):
     """The candidate bank of one UAV with its scores (``-inf`` where the
     curvature screen fails; the relaxing fallback always passes), the screened
     ``max |κ|`` and the plans' positions at :data:`SEPARATION_TIMES`
-    ``(K, S, 2)``."""
+    ``(K, S, 2)``. ``wide``: the swarm orbits (:func:`wide_turning`)."""
     sub = _agent(pb, i_v)
-    # one rule for the whole swarm (mixed chasers and orbiters covered worse)
-    wide = (params.orbit_wide > 0.5) & jnp.all(wide_turning(pb))
     pre, starts, m = _candidates(orbit, params, sub, est, p, psi, kappa, look, wide)
     K = pre.shape[0]
     # screen what can be flown this interval: segment A, and B when A is shorter
@@ -581,6 +579,9 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         pb.init_velocity_sigma**2, (3,))]))
     step_len = pb.speed * pb.dt
     idx = jnp.arange(N)
+    # one rule for the whole swarm and horizon (mixed chasers and orbiters
+    # covered worse)
+    wide = (params.orbit_wide > 0.5) & jnp.all(wide_turning(pb))
 
     # the pose (p, ψ, κ) of every UAV; at t = 0 the start pose with the incoming
     # path's curvature, so that the flown path is G² with it
@@ -622,7 +623,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
 
         # plan from the current pose (receding horizon): choose a candidate,
         # fly V Δt of it; every flown joint is exactly G² by construction
-        bank = functools.partial(_scored_bank, orbit, params, pb, x)
+        bank = functools.partial(_scored_bank, orbit, params, pb, wide, x)
         pre, starts, score, kchk, pts = jax.vmap(bank)(p, psi, kappa, look, idx)
         chosen, separated = _choose(pb, score, pts, alive, force_k)
         pre, starts, kscreen = pre[idx, chosen], starts[idx, chosen], kchk[idx, chosen]
