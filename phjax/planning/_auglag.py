@@ -121,6 +121,16 @@ class ALResult:
     converged: jax.Array
 
 
+def _tied(carry, ref):
+    """``carry`` with the same values, each leaf made data-dependent on the
+    scalar ``ref``. Under ``vmap`` (``ref`` batched) every loop carry is then
+    batched from the start, so the loop's batching rule batches its body once
+    instead of re-batching it until the batched carries stop changing, which
+    nested loops (outer, L-BFGS, line search) multiply."""
+    tie = jnp.isnan(ref)
+    return jax.tree_util.tree_map(lambda x: jnp.where(tie, x, x), carry)
+
+
 def _violation(g, h, dtype):
     vg = jnp.max(jax.nn.relu(g), initial=0.0) if g.size else jnp.zeros((), dtype)
     vh = jnp.max(jnp.abs(h), initial=0.0) if h.size else jnp.zeros((), dtype)
@@ -283,7 +293,9 @@ def minimize_constrained(
                 return j + 1, t, value_aux(y + t * d, lam, nu, mu)[0]
 
             inf = jnp.asarray(jnp.inf, dtype)
-            _, t, v_new = jax.lax.while_loop(ls_cond, ls_body, (0, t0, inf))
+            _, t, v_new = jax.lax.while_loop(
+                ls_cond, ls_body, _tied((0, t0, inf), val)
+            )
             accept = (v_new <= val + 1e-4 * t * slope) & (k < config.inner_steps)
             y2 = jnp.where(accept, y + t * d, y)
             # no acceptable step even along the steepest descent: stationary
@@ -324,7 +336,7 @@ def minimize_constrained(
             jnp.zeros((), jnp.int32),
             aux0,
         )
-        out = jax.lax.while_loop(cond, body, init)
+        out = jax.lax.while_loop(cond, body, _tied(init, z[0]))
         # the last point whose value and gradient were evaluated, and its
         # (f, g, h): no extra evaluation
         return out[5], out[0], out[-1]
@@ -371,7 +383,7 @@ def minimize_constrained(
         aux0[0],
     )
     z, lam, nu, mu, v, _, iters, _, fz = jax.lax.while_loop(
-        outer_cond, outer_body, init
+        outer_cond, outer_body, _tied(init, flat0[0])
     )
     return ALResult(
         x=unravel(z),

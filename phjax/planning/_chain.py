@@ -229,6 +229,14 @@ def build_chain(
     return PHQuintic.from_preimage(p0, pre), jnp.zeros((k_max,), dtype=jnp.int32)
 
 
+#: :func:`build_chain` traced once per argument shapes. The solver builds chains
+#: in many places (cost terms, ranking, the constrained solve, polish,
+#: projection, the final curves), most under ``vmap`` and ``grad``; XLA inlines
+#: a nested ``jit``, so the compiled program is the same and only the tracing
+#: is shared.
+traced_chain = jax.jit(build_chain)
+
+
 def planar_preimage(p0, d0, p1, d1, s1, s2, roots=None) -> jax.Array:
     """Preimage ``(*B, 3, 2)`` of the planar Hermite interpolant with root signs
     ``s1`` (on the square root in ``w1``) and ``s2`` (on ``w2``), SPEC_PH §4.2.

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from .._numerics import safe_norm
-from ._chain import ChainParams, build_chain, segment_mask
+from ._chain import ChainParams, segment_mask, traced_chain
 from ._costs import joint_curvature_jumps
 
 __all__ = ["project_equalities"]
@@ -82,7 +82,7 @@ def project_equalities(
         p = dataclasses.replace(
             p, node_position=d["start"][None, :] + d["scale"] * p.node_position
         )
-        c, _ = build_chain(
+        c, _ = traced_chain(
             p,
             d["start"],
             d["start_direction"],

@@ -25,10 +25,10 @@ from ._auglag import ALConfig, minimize_constrained
 from ._certify import certify
 from ._chain import (
     ChainParams,
-    build_chain,
     chain_params_from_curve,
     segment_mask,
     spatial_split_angles,
+    traced_chain,
 )
 from ._config import PlanConfig
 from ._costs import (
@@ -57,7 +57,7 @@ def _vehicle_chains(params, problem, n_seg, branch=None):
         problem.goal_direction,
         n_seg,
     )
-    return jax.vmap(build_chain)(*args, *(() if branch is None else (branch,)))
+    return jax.vmap(traced_chain)(*args, *(() if branch is None else (branch,)))
 
 
 def _chord_scale(problem):
