@@ -57,3 +57,17 @@ def safe_normalize(x: jax.Array, axis: int = -1) -> jax.Array:
     """``x / |x|``; the zero vector maps to zero with finite gradients."""
     n = safe_norm(x, axis=axis, keepdims=True)
     return safe_div(x, n)
+
+
+def tied(carry, ref: jax.Array):
+    """``carry`` with the same values, each leaf made data-dependent on the
+    scalar ``ref`` (through a ``where`` whose branches are equal).
+
+    For a loop's initial carry inside a ``vmap``-ped function: with ``ref``
+    batched, every carry is batched from the start, so the loop's batching rule
+    batches its body once instead of re-batching it until the set of batched
+    carries stops changing (nested loops multiply those passes; tracing time
+    only, the compiled program computes the same values).
+    """
+    tie = jnp.isnan(ref)
+    return jax.tree_util.tree_map(lambda x: jnp.where(tie, x, x), carry)

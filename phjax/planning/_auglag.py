@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
+from .._numerics import tied
+
 __all__ = ["ALConfig", "ALResult", "minimize_constrained"]
 
 
@@ -119,16 +121,6 @@ class ALResult:
     penalty: jax.Array
     iterations: jax.Array
     converged: jax.Array
-
-
-def _tied(carry, ref):
-    """``carry`` with the same values, each leaf made data-dependent on the
-    scalar ``ref``. Under ``vmap`` (``ref`` batched) every loop carry is then
-    batched from the start, so the loop's batching rule batches its body once
-    instead of re-batching it until the batched carries stop changing, which
-    nested loops (outer, L-BFGS, line search) multiply."""
-    tie = jnp.isnan(ref)
-    return jax.tree_util.tree_map(lambda x: jnp.where(tie, x, x), carry)
 
 
 def _violation(g, h, dtype):
@@ -294,7 +286,7 @@ def minimize_constrained(
 
             inf = jnp.asarray(jnp.inf, dtype)
             _, t, v_new = jax.lax.while_loop(
-                ls_cond, ls_body, _tied((0, t0, inf), val)
+                ls_cond, ls_body, tied((0, t0, inf), val)
             )
             accept = (v_new <= val + 1e-4 * t * slope) & (k < config.inner_steps)
             y2 = jnp.where(accept, y + t * d, y)
@@ -336,7 +328,7 @@ def minimize_constrained(
             jnp.zeros((), jnp.int32),
             aux0,
         )
-        out = jax.lax.while_loop(cond, body, _tied(init, z[0]))
+        out = jax.lax.while_loop(cond, body, tied(init, z[0]))
         # the last point whose value and gradient were evaluated, and its
         # (f, g, h): no extra evaluation
         return out[5], out[0], out[-1]
@@ -383,7 +375,7 @@ def minimize_constrained(
         aux0[0],
     )
     z, lam, nu, mu, v, _, iters, _, fz = jax.lax.while_loop(
-        outer_cond, outer_body, _tied(init, flat0[0])
+        outer_cond, outer_body, tied(init, flat0[0])
     )
     return ALResult(
         x=unravel(z),

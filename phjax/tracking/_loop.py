@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import jax.random as jr
 
 from .. import _aot
-from .._numerics import safe_div, safe_norm
+from .._numerics import safe_div, safe_norm, tied
 from ..geometry._curve import control_points_from_preimage
 from ..perception._camera import (
     PinholeCamera,
@@ -585,7 +585,10 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
 
     # the pose (p, ψ, κ) of every UAV; at t = 0 the start pose with the incoming
     # path's curvature, so that the flown path is G² with it
-    carry0 = (pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop)
+    # (tied to the run's random prior: batched from the start under the runs'
+    # vmap, one batching pass of the body)
+    carry0 = tied((pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop),
+                  e0[0])
 
     def body(carry, xs):
         k, force_k = xs
