@@ -83,3 +83,32 @@ def test_infeasible_reports_its_violation():
 def test_config_checks():
     with pytest.raises(ValueError, match="`inner_steps` must be an int >= 1, got 0"):
         ALConfig(inner_steps=0)
+
+
+def test_tied_keeps_every_bit_and_batches_every_loop_carry():
+    """`tied` (the loops' initial carries) changes no value, not even a zero's
+    sign or a NaN, and under `vmap` makes every carry of a loop batched, the
+    counter included (untied, the counter stays unbatched: the loop's batching
+    rule then re-batches its body to find that out)."""
+    from phjax._numerics import tied
+
+    carry = (jnp.int32(3), jnp.asarray(-0.0), jnp.asarray([jnp.inf, jnp.nan]),
+             jnp.asarray(True), jnp.asarray([7, 9], jnp.uint32))
+    out = tied(carry, jnp.asarray(0.5))
+    for a, b in zip(carry, out, strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
+    def loop(r, tie):
+        init = (jnp.int32(0), r)
+        init = tied(init, r) if tie else init
+        return jax.lax.while_loop(lambda c: c[0] < 3,
+                                  lambda c: (c[0] + 1, c[1] * 2.0), init)
+
+    def counter_shape(tie):
+        jaxpr = jax.make_jaxpr(jax.vmap(lambda r: loop(r, tie)))(jnp.ones(4))
+        (eqn,) = [e for e in jaxpr.eqns if e.primitive.name == "while"]
+        return eqn.outvars[0].aval.shape
+
+    assert counter_shape(True) == (4,)
+    assert counter_shape(False) == ()
