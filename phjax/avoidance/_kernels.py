@@ -43,9 +43,9 @@ from .._numerics import safe_div, safe_norm, safe_normalize
 from ..planning._chain import (
     ChainParams,
     angles_of_direction,
-    build_chain,
     min_energy_branch,
     planar_preimage,
+    traced_chain,
 )
 from ..planning._costs import (
     end_curvature_vectors,
@@ -512,7 +512,7 @@ def _params_from_x(x, case):
 
 
 def _chain_from_x(x, case, branch=None):
-    return build_chain(
+    return traced_chain(
         _params_from_x(x, case),
         case.start,
         case.start_direction,
