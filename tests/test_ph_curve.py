@@ -283,6 +283,43 @@ def test_planar_min_energy_selection_is_rigid_motion_invariant(data, rot, shift)
 
 
 @settings(deadline=None, max_examples=N_EX)
+@given(p0=st.tuples(coord, coord), th=angle, chord=st.floats(1.0, 60.0),
+       g0=st.floats(0.3, 1.6), g1=st.floats(0.3, 1.6), rot=angle)
+def test_collinear_data_select_the_uniform_straight_interpolant(p0, th, chord, g0,
+                                                                g1, rot):
+    """Collinear data (both tangents along the chord): all four interpolants are
+    the straight segment, of energy 0 up to rounding. The selection must not
+    be decided by rounding: it is the candidate whose parametric speed
+    ``|w|²`` varies least (an independent NumPy quadrature of
+    ``∫|w'|²/L²``), the same in the planner's branch ranking and after a rigid
+    motion."""
+    from phjax.planning._chain import min_energy_branch
+
+    h = np.array([np.cos(th), np.sin(th)])
+    p0 = np.asarray(p0)
+    p1, d0, d1 = p0 + chord * h, g0 * chord * h, g1 * chord * h
+    cands = P.planar_hermite(p0, d0, p1, d1)
+    c, i = P.select_min_energy(cands, return_index=True)
+    t = np.linspace(0.0, 1.0, 2001)
+    w = np.asarray(cands.preimage)  # (4, 3, 2)
+    wt = ((1 - t) ** 2)[:, None, None] * w[:, 0] + (2 * t * (1 - t))[:, None, None] * w[
+        :, 1] + (t**2)[:, None, None] * w[:, 2]
+    dw = (2 * (1 - t))[:, None, None] * (w[:, 1] - w[:, 0]) + (2 * t)[:, None, None] * (
+        w[:, 2] - w[:, 1])
+    sig = np.sum(wt * wt, -1)  # (T, 4)
+    length = np.trapezoid(sig, t, axis=0)
+    spread = np.trapezoid(np.sum(dw * dw, -1), t, axis=0) / length**2
+    order = np.argsort(spread)
+    assume(spread[order[1]] > spread[order[0]] * (1 + 1e-6))
+    assert int(i) == order[0]
+    assert int(min_energy_branch(p0, d0, p1, d1)) == order[0]
+    R = rotation_2d(rot)
+    _, i2 = P.select_min_energy(P.planar_hermite(R @ p0, R @ d0, R @ p1, R @ d1),
+                                return_index=True)
+    assert int(i2) == int(i)
+
+
+@settings(deadline=None, max_examples=N_EX)
 @given(data=spatial_data(), seed=st.integers(0, 2**31))
 def test_spatial_min_energy_is_rotation_invariant_and_minimal(data, seed):
     p0, d0, p1, d1, delta = data

@@ -327,18 +327,61 @@ def tuning(scenario):
     return problem, keys, base
 
 
-def test_tuning_gradient_is_finite(tuning):
-    """The forward-mode tuning gradient is finite. (It is not compared with
-    finite differences: the receding-horizon loop amplifies parameter
-    perturbations, ~1e4 at the first re-plan inside the rule's Gauss-Newton G²
-    solve, so central differences of the episode objective do not converge
-    even with the candidate choices replayed; the README says so.)"""
+def test_tuning_gradient_is_finite_and_matches_finite_differences(tuning):
+    """The forward-mode tuning gradient against central differences of the
+    same compiled program along a random direction of the six raw gains (no
+    other compile), choices free: the differences converge to the gradient at
+    second order (the loop is smooth while the candidate choices stay put)."""
     problem, keys, base = tuning
     raw = _to_raw(base)
     v, g = _value_and_grad(raw, base, problem, keys, SETTLE)
     assert np.isfinite(float(v))
     leaves = jax.tree_util.tree_leaves(g)
     assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
+    u = dict(zip(raw, np.random.default_rng(0).standard_normal(len(raw)), strict=True))
+    gu = sum(float(g[k]) * u[k] for k in raw)
+
+    def central(h):
+        vp, _ = _value_and_grad({k: raw[k] + h * u[k] for k in raw}, base, problem,
+                                keys, SETTLE)
+        vm, _ = _value_and_grad({k: raw[k] - h * u[k] for k in raw}, base, problem,
+                                keys, SETTLE)
+        return (float(vp) - float(vm)) / (2 * h)
+
+    coarse, fine = abs(central(1e-4) - gu), abs(central(1e-5) - gu)
+    assert abs(gu) > 1e-3  # a real slope, not two zeros agreeing
+    assert fine <= 1e-4 * abs(gu)
+    assert fine <= 0.05 * coarse + 1e-9 * abs(gu)  # O(h²): 100x per decade
+
+
+def test_g2_extension_is_continuous_on_collinear_segment_data():
+    """The rule's segment B ends along its start heading: all four planar
+    interpolants are straight, of energy 0 up to rounding. The branch is the
+    uniformly parametrised one (no stop of the preimage), the same under any
+    tiny perturbation, so the extension is continuous there (before the
+    ranking tie-break a 1e-12 change moved it by 16 m)."""
+    from phjax.tracking._chase import g2_extension
+
+    # an acquisition of a short thesis-rule run (tracking-known, UAV2, step 1):
+    # the end lies 12 m along the intermediate heading
+    psi = 0.0231407050013708
+    args = [np.array([-19.00026649007244, -14.95986123510459]), psi,
+            0.010077331778542989, np.array([1.7281246995382362, 0.5393332389412118]),
+            psi, np.array([13.724911889543877, 0.8169969162858616]), psi,
+            np.full(3, 30.0)]
+    f = jax.jit(lambda *a: g2_extension(*a, iters=8))
+    pre, starts, jumps = f(*args)
+    np.testing.assert_allclose(jumps, 0.0, atol=1e-12)
+    w = np.asarray(pre[1])  # segment B's preimage
+    t = np.linspace(0.0, 1.0, 201)[:, None]
+    wt = (1 - t) ** 2 * w[0] + 2 * t * (1 - t) * w[1] + t**2 * w[2]
+    assert np.min(np.sum(wt * wt, -1)) > 0.1 * np.max(np.sum(wt * wt, -1))
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        b = [np.asarray(a) + 1e-12 * rng.standard_normal(np.shape(a)) for a in args]
+        pre2, starts2, _ = f(*b)
+        np.testing.assert_allclose(pre2, pre, atol=1e-8)
+        np.testing.assert_allclose(starts2, starts, atol=1e-8)
 
 
 def test_tune_tracking_improves_its_objective(scenario):

@@ -338,6 +338,45 @@ def energy_fixed(preimage: jax.Array, nodes: int) -> jax.Array:
     return jnp.sum(safe_div(4 * _ev(n, x) ** 2, s * s * s) * w, axis=-1)
 
 
+#: Weight of :func:`preimage_spread` in :func:`ranking_energy`: far below any
+#: energy gap between distinct candidates, far above rounding noise.
+TIE_BREAK = 1e-9
+
+
+def preimage_spread(preimage: jax.Array) -> jax.Array:
+    """``∫|w'|² dt / L²`` [1/m] of quadratic preimages ``(*B, 3, d)`` (``d`` = 2
+    planar, 4 spatial), ``L = ∫|w|² dt`` the arc length: how unevenly the
+    parametric speed runs, zero for a uniformly parametrised straight line and
+    large where ``w`` passes near zero (a stop of the parametrisation).
+
+    It separates candidates of equal bending energy: for collinear Hermite data
+    every interpolant is the straight segment (energy 0, rounding noise in
+    practice), one of them uniform, the others stopping once or twice.
+    """
+    w0, w1, w2 = preimage[..., 0, :], preimage[..., 1, :], preimage[..., 2, :]
+
+    def dot(a, b):
+        return jnp.sum(a * b, -1)
+
+    a, b = w1 - w0, w2 - w1
+    s = (4.0 / 3.0) * (dot(a, a) + dot(a, b) + dot(b, b))
+    # ∫|w|² dt: the mean of the speed quartic's Bernstein coefficients
+    length = (dot(w0, w0) + dot(w0, w1) + (2.0 * dot(w1, w1) + dot(w0, w2)) / 3.0
+              + dot(w1, w2) + dot(w2, w2)) / 5.0
+    return safe_div(s, length * length)
+
+
+def ranking_energy(preimage: jax.Array, nodes: int, energy=None) -> jax.Array:
+    """The score that ranks candidate interpolants: the bending energy
+    (:func:`energy_fixed` with ``nodes`` nodes, or ``energy`` when given) plus
+    :data:`TIE_BREAK` times :func:`preimage_spread`, so that candidates of equal
+    energy (collinear data) are told apart by the geometry, not by rounding:
+    the uniformly parametrised one wins, the same way in eager and compiled code
+    and under any small perturbation of the data. ``(*B)``."""
+    e = energy_fixed(preimage, nodes) if energy is None else energy
+    return e + TIE_BREAK * preimage_spread(preimage)
+
+
 _RATIO, _LEVELS, _PANEL_NODES = 0.25, 16, 16
 
 

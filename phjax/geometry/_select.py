@@ -16,7 +16,7 @@ import numpy as np
 
 from .._validate import is_concrete
 from ._curve import PHQuintic, check_curve
-from ._differential import _rotation_index_jit, energy_fixed
+from ._differential import _rotation_index_jit, energy_fixed, ranking_energy
 from ._hermite import spatial_preimage_for_angles
 
 #: Gauss–Legendre nodes used to rank candidates: 0 mis-rankings against the
@@ -70,7 +70,7 @@ def select_min_energy(
 @functools.partial(jax.jit, static_argnums=1)
 def _select_jit(curves, criterion):
     if criterion == "energy":
-        score = energy_fixed(curves.preimage, RANKING_NODES)
+        score = ranking_energy(curves.preimage, RANKING_NODES)
     else:
         score = _rotation_index_jit(curves)
     idx = jnp.argmin(score, axis=0)

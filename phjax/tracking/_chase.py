@@ -17,8 +17,9 @@ Curvature continuity needs two equations,
 solved for ``log λ`` by damped minimum-norm Gauss–Newton (Levenberg–Marquardt)
 steps from the nominal magnitudes, the branch of each segment (the sign pair of
 the four planar interpolants) fixed at the nominal by minimum bending energy
-(:func:`phjax.select_min_energy`'s criterion). End curvatures come exactly
-from the preimage, ``κ(0) = 4 Im(w̄0 w1)/|w0|⁴`` (the values of
+(:func:`phjax.select_min_energy`'s criterion, with its tie-break for collinear
+data: the rule's segment B always is). End curvatures come exactly from the
+preimage, ``κ(0) = 4 Im(w̄0 w1)/|w0|⁴`` (the values of
 :func:`phjax.planning._costs.end_curvature_vectors`, at a smaller compile).
 The remaining curvature jump (the residual) is returned and reported.
 
@@ -42,7 +43,7 @@ from ..geometry._curve import (
     control_points_from_preimage,
     speed_coefficients,
 )
-from ..geometry._differential import energy_fixed
+from ..geometry._differential import ranking_energy
 from ..geometry._hermite import csqrt
 
 __all__ = ["flown_pieces", "g2_extension", "heading_vector", "plan_end", "plan_points",
@@ -102,10 +103,12 @@ def _branch(p0, sq0, p1, sq1, lam0, lam1):
         root = csqrt(c)
         pres.append(jnp.stack([w0, -0.75 * (w0 + w2) + 0.25 * s1 * root, w2], -2))
         roots.append(root)
-    energy = energy_fixed(jnp.stack(pres), 16)
-    # mirror-symmetric data (e.g. collinear points with a magnitude off the
-    # chord) give exactly tied energies; a relative bias breaks the tie the
-    # same way under any perturbation, so the choice is locally constant
+    # collinear data (the rule's segment B: its end lies along the intermediate
+    # heading) make all four straight, of energy 0 up to rounding; the ranking
+    # energy's tie-break picks the uniformly parametrised one. Mirror-symmetric
+    # data give exactly tied scores; a relative bias breaks the tie the same
+    # way under any perturbation, so the choice is locally constant
+    energy = ranking_energy(jnp.stack(pres), 16)
     bias = 1.0 + 1e-9 * jnp.arange(4, dtype=energy.dtype)
     k = jax.lax.stop_gradient(jnp.argmin(energy * bias))
     signs = jnp.asarray(_SIGNS, p0.dtype)[k]
