@@ -35,8 +35,12 @@ def select_min_energy(
     Args:
         curves: candidates with batch shape ``(C, *B)`` (e.g. the four planar
             interpolants from :func:`planar_hermite`).
-        criterion: ``"energy"`` (minimum bending energy, 32-node Gauss–Legendre)
-            or ``"rotation_index"`` (minimum absolute rotation index, planar).
+        criterion: ``"energy"`` (minimum bending energy, 32-node Gauss–Legendre;
+            candidates of equal energy, as on collinear data where all four
+            planar interpolants are straight, are told apart by
+            :func:`phjax.geometry._differential.ranking_energy`: the uniformly
+            parametrised one wins) or ``"rotation_index"`` (minimum absolute
+            rotation index, planar).
         return_index: also return the chosen index ``(*B)``.
 
     Returns:
