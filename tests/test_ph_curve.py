@@ -319,6 +319,28 @@ def test_collinear_data_select_the_uniform_straight_interpolant(p0, th, chord, g
     assert int(i2) == int(i)
 
 
+def test_spatial_collinear_data_select_a_stable_straight_interpolant():
+    """Collinear spatial data: a whole valley of the free angles gives straight
+    members (energy 0 up to rounding). The selection must follow the geometry,
+    not the rounding: 1e-12 changes of the data keep the curve (before the
+    ranking tie-break they moved control points by up to 5.8 m), and the
+    curve is straight."""
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        h = rng.standard_normal(3)
+        h /= np.linalg.norm(h)
+        p0, length = rng.uniform(-20, 20, 3), rng.uniform(5, 50)
+        g0, g1 = rng.uniform(0.3, 1.6, 2)
+        p1, d0, d1 = p0 + length * h, g0 * length * h, g1 * length * h
+        c = np.asarray(P.spatial_hermite(p0, d0, p1, d1).control_points)
+        off = (c - p0) - ((c - p0) @ h)[:, None] * h  # distance from the line
+        assert np.abs(off).max() <= 1e-9 * length
+        for _ in range(3):
+            q0 = p0 + 1e-12 * length * rng.standard_normal(3)
+            c2 = np.asarray(P.spatial_hermite(q0, d0, p1, d1).control_points)
+            np.testing.assert_allclose(c2, c, atol=1e-7 * length)
+
+
 @settings(deadline=None, max_examples=N_EX)
 @given(data=spatial_data(), seed=st.integers(0, 2**31))
 def test_spatial_min_energy_is_rotation_invariant_and_minimal(data, seed):

@@ -16,7 +16,7 @@ import numpy as np
 
 from .._validate import is_concrete
 from ._curve import PHQuintic, check_curve
-from ._differential import _rotation_index_jit, energy_fixed, ranking_energy
+from ._differential import _rotation_index_jit, ranking_energy
 from ._hermite import spatial_preimage_for_angles
 
 #: Gauss–Legendre nodes used to rank candidates: 0 mis-rankings against the
@@ -95,8 +95,11 @@ REFINE_NODES = 32
 
 
 def _energy_at(p0, d0, p1, d1, delta, nodes):
+    # collinear data: a whole valley of straight members, energy 0 up to
+    # rounding; the ranking energy's tie-break picks the most uniformly
+    # parametrised one instead of the rounding noise
     pre = spatial_preimage_for_angles(p0, d0, p1, d1, delta[..., 0], delta[..., 1])
-    return energy_fixed(pre, nodes)
+    return ranking_energy(pre, nodes)
 
 
 _STENCIL = np.array(
