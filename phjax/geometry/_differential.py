@@ -366,15 +366,19 @@ def preimage_spread(preimage: jax.Array) -> jax.Array:
     return safe_div(s, length * length)
 
 
-def ranking_energy(preimage: jax.Array, nodes: int, energy=None) -> jax.Array:
-    """The score that ranks candidate interpolants: the bending energy
-    (:func:`energy_fixed` with ``nodes`` nodes, or ``energy`` when given) plus
-    :data:`TIE_BREAK` times :func:`preimage_spread`, so that candidates of equal
-    energy (collinear data) are told apart by the geometry, not by rounding:
-    the uniformly parametrised one wins, the same way in eager and compiled code
-    and under any small perturbation of the data. ``(*B)``."""
-    e = energy_fixed(preimage, nodes) if energy is None else energy
-    return e + TIE_BREAK * preimage_spread(preimage)
+def tie_break(preimage: jax.Array) -> jax.Array:
+    """:data:`TIE_BREAK` times :func:`preimage_spread`: added to a candidate's
+    bending energy, it tells candidates of equal energy (collinear data) apart
+    by the geometry, not by rounding: the uniformly parametrised one wins, the
+    same way in eager and compiled code and under any small perturbation of the
+    data. ``(*B)``."""
+    return TIE_BREAK * preimage_spread(preimage)
+
+
+def ranking_energy(preimage: jax.Array, nodes: int) -> jax.Array:
+    """The score that ranks candidate interpolants: :func:`energy_fixed` with
+    ``nodes`` nodes plus :func:`tie_break`. ``(*B)``."""
+    return energy_fixed(preimage, nodes) + tie_break(preimage)
 
 
 _RATIO, _LEVELS, _PANEL_NODES = 0.25, 16, 16

@@ -453,10 +453,10 @@ def min_energy_branch(p0, d0, p1, d1, nodes: int = 24, roots=None) -> jax.Array:
     """Index (0..3: ``s2 = +1`` for ``b < 2``, ``s1 = +1`` for even ``b``, as in
     :func:`planar_preimage`) of the minimum-energy
     planar interpolant, ``(*B)`` int (fixed Gauss–Legendre energy with the
-    :func:`phjax.geometry._differential.ranking_energy` tie-break; no gradient);
+    :func:`phjax.geometry._differential.tie_break`; no gradient);
     ``roots`` as in :func:`planar_preimage`."""
     from .. import PHQuintic
-    from ..geometry._differential import ranking_energy
+    from ..geometry._differential import tie_break
     from ._costs import bending_energy_fixed
 
     b = jnp.arange(4)
@@ -466,7 +466,7 @@ def min_energy_branch(p0, d0, p1, d1, nodes: int = 24, roots=None) -> jax.Array:
     rt = None if roots is None else tuple(r[None] for r in roots)
     pre = planar_preimage(p0[None], d0[None], p1[None], d1[None], s1, s2, roots=rt)
     e = bending_energy_fixed(PHQuintic.from_preimage(p0[None], pre), nodes)
-    e = ranking_energy(pre, nodes, energy=e)  # collinear data: no rounding ties
+    e = e + tie_break(pre)  # collinear data: no rounding ties
     e = jnp.where(jnp.isfinite(e), e, jnp.inf)
     return jnp.argmin(e, axis=0).astype(jnp.int32)
 

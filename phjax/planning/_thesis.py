@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from .._numerics import safe_norm
-from ..geometry._differential import ranking_energy
+from ..geometry._differential import tie_break
 from ._costs import bending_energy_fixed, clearance_distances
 
 __all__ = ["thesis_solver", "thesis_swarm"]
@@ -47,7 +47,7 @@ def _curves_for_gain(problem, gain0, gain1):
     p1 = jnp.broadcast_to(problem.goal[:, None, :], d1.shape)
     if problem.start.shape[-1] == 2:
         cands = planar_hermite(p0, d0, p1, d1)  # (4, A, G)
-        e = ranking_energy(cands.preimage, 32, energy=bending_energy_fixed(cands, 32))
+        e = bending_energy_fixed(cands, 32) + tie_break(cands.preimage)
         e = jnp.where(jnp.isfinite(e), e, jnp.inf)
         best = jnp.argmin(e, axis=0)
         sel = lambda x: jnp.take_along_axis(  # noqa: E731
