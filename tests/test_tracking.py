@@ -330,8 +330,9 @@ def tuning(scenario):
 def test_tuning_gradient_is_finite_and_matches_finite_differences(tuning):
     """The forward-mode tuning gradient against central differences of the
     same compiled program along a random direction of the eight raw gains (the
-    orbit's two have no effect on this chase; no other compile), choices free: the differences converge to the gradient at
-    second order (the loop is smooth while the candidate choices stay put)."""
+    orbit's two have no effect on this chase; no other compile), choices free:
+    the differences converge to the gradient at second order (the loop is
+    smooth while the candidate choices stay put)."""
     problem, keys, base = tuning
     raw = _to_raw(base)
     v, g = _value_and_grad(raw, base, problem, keys, SETTLE)
