@@ -119,6 +119,20 @@ def test_plan_refuses_existing_output_before_planning(tmp_path, capsys):
     assert not (tmp_path / "n").exists()  # bad input creates nothing
 
 
+def test_track_refuses_existing_output_before_tracking(tmp_path, capsys):
+    (tmp_path / "errors.png").write_bytes(b"png")
+    argv = ["track", "tracking-known", "--out", str(tmp_path)]
+    assert main(argv) == 2  # before the loop is compiled or run
+    assert capsys.readouterr().err == (
+        f"phjax track: error: {tmp_path}: already holds errors.png; "
+        "use --force to overwrite\n"
+    )
+    assert (tmp_path / "errors.png").read_bytes() == b"png"
+    # bad input creates nothing
+    assert main([*argv[:2], "--out", str(tmp_path / "n"), "--runs", "0"]) == 2
+    assert not (tmp_path / "n").exists()
+
+
 def test_plan_bad_scenario_and_debug(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\ndimension = 4\n')

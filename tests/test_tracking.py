@@ -263,12 +263,20 @@ def test_uavs_at_one_altitude_keep_their_separation(scenario):
     for method in ("thesis", "gradient"):
         res = track_target(same, method=method, runs=RUNS, steps=STEPS,
                            key=jr.PRNGKey(1), start_curvature=KAPPA0)
-        assert res.metrics["feasible"] and res.metrics["min_separation"] >= 0.0
+        m = res.metrics
+        assert m["feasible"] and m["separation_margin"] >= 0.0
+        # the distance, as in the planner's result; the margin is over 2 x 2 m
+        np.testing.assert_allclose(m["min_separation"] - need, m["separation_margin"],
+                                   atol=1e-9)
+        dense = np.inf
         for r in range(RUNS):
             x = _np_positions_at_times(res, r)
             dist = np.linalg.norm(x[:, 0] - x[:, 1], axis=-1)
             assert dist.min() >= need - 1e-3, (method, r, dist.min())
-        assert res.metrics["min_separation"] <= 4.0  # the choice had to give way
+            dense = min(dense, dist.min())
+        # the acquisitions are among the dense check's times
+        assert m["min_separation"] >= dense - 1e-3
+        assert m["separation_margin"] <= 4.0  # the choice had to give way
 
 
 def test_start_curvature_is_honoured_g2(scenario, noisy):

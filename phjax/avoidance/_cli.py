@@ -209,10 +209,12 @@ def run_avoid(args) -> int:
     status = "FEASIBLE" if res.feasible else "INFEASIBLE"
     print(f"{scenario.name}: {status} ({args.method}, {len(res.replans)} replans)")
     for v in d["vehicles"]:
+        c = v["min_clearance"]
+        clr = f"{c:.4f} m" if isinstance(c, (int, float)) else "none (no obstacle)"
         print(
             f"  {v['name']}: length {v['length']:.4f} m, energy "
             f"{v['bending_energy']:.4f}, max|kappa| {v['max_curvature']:.4f}, "
-            f"clearance {v['min_clearance']}"
+            f"clearance {clr}"
         )
     for e in d["events"]:
         c = e.get("clearance")

@@ -154,7 +154,8 @@ def report_markdown(rep: dict) -> str:
         for k in ("coverage_one", "coverage_two", "acquisition_time_s",
                   "coverage_one_episode", "coverage_two_episode", "rmse_m",
                   "convergence_time_s",
-                  "nees_mean", "min_separation", "max_comm_distance",
+                  "nees_mean", "min_separation", "separation_margin",
+                  "max_comm_distance",
                   "curvature_margin", "feasible"):
             val = tr.get(k)
             lines.append(f"| {k} | {val if isinstance(val, bool) else _fmt(val)} |")

@@ -69,8 +69,11 @@ class TrackingResult:
             interval, ``piece_mask`` ``(R, T, N, 2)``: the UAVs' flown paths.
         steps: per-step scalars of every run (errors, NEES, coverage, margins).
         metrics: the summary (``coverage_one``, ``coverage_two``, ``rmse_m``,
-            ``convergence_time_s``, ``nees_mean``, ``min_separation``,
-            ``max_comm_distance``, ``feasible`` and more; see :func:`summarise`).
+            ``convergence_time_s``, ``nees_mean``, ``min_separation`` (the
+            smallest distance between two UAVs [m], as in the planner's
+            result), ``separation_margin`` (its margin over the sum of the
+            safety radii), ``max_comm_distance``, ``feasible`` and more; see
+            :func:`summarise`).
         headings: ``(R, T, N)`` [rad] at the acquisitions; vehicles: run 0's
             flown paths in the planner's vehicle schema.
         final_pose: ``(R, N, 4)`` ``x, y`` [m], heading [rad], signed curvature
@@ -107,6 +110,12 @@ class TrackingResult:
             "runs": int(self.truth.shape[0]), "vehicles": list(self.vehicles),
             "metrics": {k: _num(v) for k, v in self.metrics.items()},
         }
+
+
+def _no_pair(x) -> float:
+    """A per-step pair statistic, inf where no two UAVs flew together (the
+    loop's placeholder 1e9)."""
+    return math.inf if x >= 1e8 else float(x)
 
 
 def _num(x):
@@ -242,7 +251,11 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
         else math.inf,
         "converged_runs": float(np.mean(np.isfinite(conv))),
         "nees_mean": float(np.mean(steps["nees"][:, settle])),
-        "min_separation": float(np.min(steps["min_sep"])),
+        # as in the planner's result: the smallest distance between two live
+        # UAVs at an acquisition [m]; the margin over the sum of their safety
+        # radii (``>= 0`` holds) beside it (both inf when no pair flies)
+        "min_separation": _no_pair(np.min(steps["min_dist"])),
+        "separation_margin": _no_pair(np.min(steps["min_sep"])),
         # UAV-steps at which no candidate kept the separation (the least
         # violating flew): 0 when every choice was separated
         "unseparated_choices": int(np.sum(steps["cornered"])) if "cornered" in steps
@@ -284,7 +297,7 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
                         steps["err2"][:, s2])))
     out["feasible"] = bool(
         out["curvature_margin"] >= 0 and out["torsion_margin"] >= 0
-        and out["min_separation"] >= 0 and comm_viol == 0 and out["speed_margin"] > 0
+        and out["separation_margin"] >= 0 and comm_viol == 0 and out["speed_margin"] > 0
         and out["curvature_jump"] <= 1e-6)
     return out
 
@@ -389,7 +402,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         fix=out["fix"], positions=out.get("position", z(problem.num_agents, 3)),
         pieces=pieces3, piece_mask=pmask,
         steps={k: out[k] for k in ("err2", "nees", "n_vis", "fix", "min_sep",
-                                   "max_comm", "kappa_flown", "jump", "alive")},
+                                   "min_dist", "max_comm", "kappa_flown", "jump",
+                                   "alive")},
         metrics=metrics, headings=out.get("heading"), vehicles=tuple(vehicles),
         final_pose=final_pose)
 

@@ -2,11 +2,12 @@
 ``result.json`` and figures, print a summary.
 
 ``phjax track SCENARIO --out DIR [--method thesis|orbit|gradient] [--runs N]
-[--seed N] [--precision 32|64] [--no-figures]``
+[--seed N] [--precision 32|64] [--no-figures] [--force]``
 
 Exit status as ``phjax plan``: 0 when every constraint holds on the flown paths
 (``metrics.feasible``), 1 when not (the result is still written), 2 on bad input
-(one line on stderr, no traceback).
+(one line on stderr, no traceback; an earlier run's files in ``DIR`` are kept
+unless ``--force``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ def _configure(parser):
                         help="seed (default: the scenario's tracking.seed)")
     parser.add_argument("--precision", choices=("32", "64"), default="64")
     parser.add_argument("--no-figures", action="store_true", help="result.json only")
+    parser.add_argument("--force", action="store_true",
+                        help="overwrite an earlier run's files")
     parser.set_defaults(func=run_track)
     return parser
 
@@ -64,7 +67,8 @@ def _summary(res, path) -> str:
         f"NEES {m['nees_mean']:.2f}",
         f"  max|kappa| {m['max_curvature']:.4f} (margin {m['curvature_margin']:.4g}), "
         f"curvature jump {m['curvature_jump']:.2g}, min separation "
-        f"{m['min_separation']:.2f} m, max comm distance "
+        f"{m['min_separation']:.2f} m (margin {m['separation_margin']:.2f} m), "
+        f"max comm distance "
         f"{m['max_comm_distance']:.1f} m",
         f"  wrote {path}",
     ])
@@ -88,13 +92,15 @@ def run_track(args) -> int:
         return _error(f"--runs must be at least 1, got {args.runs}")
     if args.seed is not None and not 0 <= args.seed < 2**31:
         return _error(f"--seed must lie in [0, 2**31), got {args.seed}")
-    out = os.fspath(args.out)
+    from .._io import CLIError, prepare_out_dir
+
+    names = ["result.json"]
+    if not args.no_figures:
+        names += ["paths.png", "errors.png", "coverage.png"]
     try:
-        os.makedirs(out, exist_ok=True)
-    except OSError as e:
-        return _error(f"{out}: cannot create the output folder: {e.strerror or e}")
-    if not os.access(out, os.W_OK):
-        return _error(f"{out}: the output folder is not writable")
+        out = prepare_out_dir(args.out, names, force=getattr(args, "force", False))
+    except CLIError as e:
+        return _error(e)
     import jax.random as jr
 
     from ._api import save_tracking_result, track_target

@@ -363,8 +363,9 @@ def _pairs(c, alive, rs):
     need = rs[:, None] + rs[None, :]
     big = jnp.asarray(1e9, c.dtype)
     min_sep = jnp.min(jnp.where(pair, dist - need, big))
+    min_d = jnp.min(jnp.where(pair, dist, big))
     max_d = jnp.max(jnp.where(pair, dist, 0.0))
-    return dist, pair, need, min_sep, max_d
+    return dist, pair, need, min_sep, min_d, max_d
 
 
 #: Variance [m²] of the known ground height fused with every fix (1 cm std).
@@ -648,7 +649,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         excess = jnp.minimum((kap_abs - kref) / (0.05 * kref), 20.0)
         curv_excess = jnp.sum(jax.nn.softplus(excess) * pmask[..., None], (-1, -2))
 
-        dist, pair, need_sep, min_sep, max_d = _pairs(c, alive, pb.safety_radius)
+        dist, pair, need_sep, min_sep, min_d, max_d = _pairs(c, alive,
+                                                             pb.safety_radius)
         sep_pen = jnp.sum(jnp.where(pair, jax.nn.softplus(need_sep - dist), 0.0))
         comm_pen = jnp.sum(jnp.where(pair, jax.nn.softplus(dist - pb.comm_range), 0.0))
         p_one = 1.0 - jnp.prod(1.0 - soft)
@@ -659,7 +661,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         out = dict(
             err2=jnp.sum(err[:3] ** 2), nees=jnp.sum(y * y), n_vis=n_vis,
             alive=alive, fix=jnp.where(use_tri, 2, jnp.where(use_one, 1, 0)),
-            min_sep=min_sep, max_comm=max_d, kappa_flown=kmax_flown,
+            min_sep=min_sep, min_dist=min_d, max_comm=max_d, kappa_flown=kmax_flown,
             kappa_screen=kscreen, jump=jumps * alive,
             short=(jnp.sum(lens, -1) < step_len) & alive,
             extended=alive, plan_length=jnp.sum(lens, -1),

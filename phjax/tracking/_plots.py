@@ -85,6 +85,8 @@ def save_figures(res, out, *, domain=None) -> list[str]:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    from .._io import save_figure
+
     paths = []
     for name, fn in (("paths", lambda: plot_paths(res, domain=domain)),
                      ("errors", lambda: plot_errors(res)),
@@ -92,7 +94,7 @@ def save_figures(res, out, *, domain=None) -> list[str]:
         ax = fn()
         fig = np.atleast_1d(ax)[0].figure
         p = os.path.join(out, f"{name}.png")
-        fig.savefig(p, dpi=110, bbox_inches="tight")
+        save_figure(fig, p, dpi=110, bbox_inches="tight")  # atomic
         plt.close(fig)
         paths.append(p)
     return paths
