@@ -26,7 +26,7 @@ def save_figures(scenario, res, out, *, gif=False):
     import matplotlib.pyplot as plt
 
     from .. import curvature, evaluate
-    from .._io import save_figure
+    from .._io import atomic_path, save_figure
     from ._simulate import parse_popups
 
     t = jnp.linspace(0.0, 1.0, 200)
@@ -96,9 +96,8 @@ def save_figures(scenario, res, out, *, gif=False):
                 d.set_data([p[j, 0]], [p[j, 1]])
             return dots
 
-        FuncAnimation(fig, frame, frames=40).save(
-            os.path.join(out, "flight.gif"), writer=PillowWriter(fps=10)
-        )
+        with atomic_path(os.path.join(out, "flight.gif")) as tmp:
+            FuncAnimation(fig, frame, frames=40).save(tmp, writer=PillowWriter(fps=10))
         plt.close(fig)
 
 
