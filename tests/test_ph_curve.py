@@ -220,6 +220,34 @@ def test_spatial_curvature_torsion_match_generic_and_exact_max(data):
                          rtol=1e-8)
 
 
+def test_torsion_of_a_level_path_is_zero_where_it_starts_straight():
+    """A planar PH quintic lifted to a constant height, with an inflection at
+    t = 0 (``w1`` parallel to ``w0``), written as control points and recovered
+    as a spatial PH curve (what the exports read): its torsion is 0 (the curve
+    is planar), also at t = 0, where the torsion formula is rounding over
+    rounding (it gave 10.5 1/m there), in float64 and float32; the gradient
+    there is finite."""
+    from phjax.export._preimage import preimage_from_control_points
+    from phjax.geometry import PHQuintic
+    from phjax.geometry._curve import control_points_from_preimage
+
+    pre = jnp.array([[1.0, 0.0], [1.2, 0.0], [1.0, 0.6]])
+    cp2 = np.asarray(control_points_from_preimage(jnp.zeros(2), pre))
+    cp3 = np.concatenate([cp2, np.full((6, 1), 5.0)], -1)
+    t = np.linspace(0.0, 1.0, 201)
+    k = generic_curvature(cp3, t)
+    assert k[0] < 1e-12 and k[1:].min() > 1e-3  # straight only at the start
+    for dtype, tol in ((jnp.float64, 1e-12), (jnp.float32, 1e-3)):
+        c = PHQuintic(jnp.asarray(cp3, dtype),
+                      jnp.asarray(preimage_from_control_points(cp3), dtype))
+        tau = np.asarray(P.torsion(c, jnp.asarray(t, dtype)))
+        assert tau.dtype == dtype and np.abs(tau).max() <= tol, np.abs(tau).max()
+    c = PHQuintic(jnp.asarray(cp3), jnp.asarray(preimage_from_control_points(cp3)))
+    g = jax.grad(lambda cp: P.torsion(PHQuintic(cp, c.preimage), jnp.zeros(1))[0])(
+        c.control_points)
+    assert np.isfinite(np.asarray(g)).all()
+
+
 # ---------------------------------------------------------------- energy
 
 

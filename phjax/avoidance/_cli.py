@@ -97,7 +97,13 @@ def result_dict(scenario, res, method) -> dict:
     from ..planning._costs import joint_curvature_jumps
 
     vehicles = []
-    for name, path, clr in zip(res.names, res.flown, res.min_clearance, strict=False):
+    retimed = {r["vehicle"] for r in getattr(res, "retimings", ())}
+    speeds = (
+        [v.speed for v in scenario.vehicles] if res.speeds is None else res.speeds
+    )
+    for i, (name, path, clr) in enumerate(
+        zip(res.names, res.flown, res.min_clearance, strict=False)
+    ):
         cp = np.asarray(path.control_points)
         kmax = float(np.max(np.asarray(max_curvature(path))))
         tmax = float(np.max(np.asarray(max_torsion(path)))) if path.dim == 3 else 0.0
@@ -125,6 +131,8 @@ def result_dict(scenario, res, method) -> dict:
                 ),
             }
         )
+        if name not in retimed:  # one airspeed the whole flight: exports time it
+            vehicles[-1]["speed"] = float(speeds[i])
     events = []
     for e in res.events:
         events.append(

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._numerics import safe_div, safe_sqrt
+from .._numerics import safe_div, safe_norm, safe_sqrt
 from .._validate import is_concrete
 from ._bernstein import poly_der, poly_mul, to_power
 from ._curve import (
@@ -121,11 +121,22 @@ def _torsion_polys(curve):
     return num, rho, sigma
 
 
+#: Below this ``κ L / sqrt(eps)`` (``L`` the control polygon's length) the
+#: osculating plane is lost in rounding and :func:`torsion` returns 0: the
+#: rounding error of ``(r' × r'') · r‴ / |r' × r''|²`` relative to ``1/L`` is
+#: about ``eps / (κ L)²``, so ``κ L = 64 sqrt(eps)`` (1e-6 in float64, 0.02 in
+#: float32) bounds it by ``1/4096``.
+TORSION_FLOOR = 64.0
+
+
 def torsion(curve: PHQuintic, t) -> jax.Array:
     """Torsion at ``t`` (zeros for planar curves).
 
     Undefined at inflections (``r' x r'' = 0``); there the value is set to 0 and
-    near them it grows without bound (see :func:`max_torsion`).
+    near them it grows without bound (see :func:`max_torsion`). Where the
+    curvature is too small for the torsion to be computed from the curve's
+    coordinates (``κ L < 64 sqrt(eps)``, ``L`` the control polygon's length:
+    a straight stretch of a level path, say) it is 0 too, not rounding noise.
 
     Returns:
         ``(*B, M)``.
@@ -139,7 +150,12 @@ def _torsion_jit(curve, t):
     if curve.dim == 2:
         return jnp.zeros(curve.batch_shape + t.shape[-1:], dtype=curve.dtype)
     num, rho, sigma = _torsion_polys(curve)
-    return safe_div(_ev(num, t), _ev(sigma, t) ** 2 * _ev(rho, t))
+    s2, r = _ev(sigma, t) ** 2, _ev(rho, t)
+    # κ² = ρ / σ⁴: keep the points where (κ L)² exceeds the floor's square
+    poly = jnp.sum(safe_norm(jnp.diff(curve.control_points, axis=-2)), -1)[..., None]
+    floor = TORSION_FLOOR**2 * jnp.finfo(s2.dtype).eps
+    defined = r * poly**2 > floor * s2 * s2
+    return safe_div(_ev(num, t), jnp.where(defined, s2 * r, 0.0))
 
 
 # --------------------------------------------------------------------------

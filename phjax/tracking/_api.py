@@ -384,6 +384,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                 "max_curvature": float(kmax_exact[0, i]) if kmax_exact is not None
                 else float(out["kappa_flown"][0, :, i].max()),
                 "max_torsion": 0.0, "min_clearance": None, "shape": "chasing-chain",
+                "speed": float(speeds[i]),  # constant airspeed: exports time it
                 "curvature_jump": float(jumps[0, i]) if jumps is not None else None,
                 "final_pose": {"position": [*map(float, final_pose[0, i, :2]),
                                             float(alt[i])],
