@@ -150,8 +150,11 @@ def test_feasible_result_passes_independent_dense_check(planned):
     s, r = planned
     assert r.feasible, r.violations
     assert r.violations == ()
-    assert all(m >= 0 for k, m in r.margins.items() if k != "equal_length")
-    assert r.margins["equal_length"] >= -1e-6
+    assert all(m >= 0 for m in r.margins.values())  # every margin: >= 0 holds
+    # equal length (equal airspeeds): the 1e-6 m tolerance minus the largest
+    # difference of the exact lengths
+    np.testing.assert_allclose(r.margins["equal_length"], 1e-6 - np.ptp(r.length),
+                               rtol=0, atol=1e-13)  # L - V (L / V): rounding
     lengths, dmin = _dense_check(s, r)
     np.testing.assert_allclose(r.min_separation, dmin, atol=1e-3)
     assert np.all(r.max_curvature <= 1 / 3)
@@ -191,6 +194,13 @@ def test_certification_catches_deliberately_violated_bounds(planned):
     slow = dataclasses.replace(prob, speed=prob.speed.at[0].set(14.0))
     c = _certify(curves, mask, slow)
     assert not bool(c.feasible) and float(c.margins[4]) < -1e-3
+    # not asked (or one vehicle): vacuous, +inf (null in result.json)
+    free = dataclasses.replace(slow, equal_length=jnp.asarray(False))
+    c = _certify(curves, mask, free)
+    assert bool(c.feasible) and float(c.margins[4]) == np.inf
+    alone = dataclasses.replace(prob, agent_mask=prob.agent_mask.at[1].set(False))
+    assert float(_certify(curves, mask & alone.agent_mask[:, None], alone).margins[4]
+                 ) == np.inf
 
 
 @_PLANNED
@@ -572,7 +582,8 @@ def test_float32_certificate_and_solver_gradient_agree_with_float64(planned):
     # of the lengths (the default 1e-6 m tolerance is a float64 one)
     ok = lambda c: bool(np.all(np.asarray(c.margins[:4]) >= 0))  # noqa: E731
     assert ok(c32) == ok(c64) and bool(c64.feasible)
-    assert abs(float(c32.margins[4])) <= 4 * np.finfo(np.float32).eps * c64.length.max()
+    dev32 = np.abs(np.asarray(c32.arrival_residual)).max()
+    assert dev32 <= 4 * np.finfo(np.float32).eps * c64.length.max()
     np.testing.assert_allclose(c32.length, c64.length, rtol=1e-5)
     np.testing.assert_allclose(c32.margins[:4], c64.margins[:4], atol=1e-3)
     np.testing.assert_allclose(t32[0], t64[0], rtol=1e-4)

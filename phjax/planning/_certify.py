@@ -100,7 +100,10 @@ class Certificate:
             holds when it is at most ``continuity_tolerance * κmax``.
         continuity_margin: ``(A,)`` ``continuity_tolerance * κmax`` minus that
             jump (``+inf`` for masked agents).
-        margins: ``(5,)`` swarm margins in the order of :data:`MARGIN_NAMES`.
+        margins: ``(5,)`` swarm margins in the order of :data:`MARGIN_NAMES`,
+            ``>= 0`` when the constraint holds (equal length: the tolerance
+            minus the largest ``|arrival_residual|``, ``+inf`` unless the swarm
+            asks two or more vehicles to arrive together).
         feasible: ``()`` bool.
     """
 
@@ -318,7 +321,11 @@ def certify(
     cont_ok = jnp.all(cont_margin >= 0)
 
     resid = equal_length_residual(length, speed, agent)
-    eq_margin = -jnp.max(jnp.abs(resid))
+    tol = jnp.asarray(length_tolerance, dtype=dtype)
+    # tolerance − the largest deviation where simultaneous arrival is asked of
+    # two or more vehicles (>= 0 holds, as every margin), vacuous (inf) else
+    eq_required = problem.equal_length & (jnp.sum(agent) > 1)
+    eq_margin = jnp.where(eq_required, tol - jnp.max(jnp.abs(resid)), jnp.inf)
 
     margins = jnp.stack(
         [
@@ -332,8 +339,7 @@ def certify(
     finite = jnp.all(jnp.isfinite(curves.control_points) | ~active[..., None, None])
     finite &= jnp.all(jnp.isfinite(jnp.where(active, kmax + tmax + seg_len, 0.0)))
     ok_nan = ~jnp.any(jnp.isnan(margins))
-    tol = jnp.asarray(length_tolerance, dtype=dtype)
-    eq_ok = (~problem.equal_length) | (eq_margin >= -tol)
+    eq_ok = eq_margin >= 0
     feasible = (
         finite
         & ok_nan

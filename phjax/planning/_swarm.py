@@ -315,7 +315,8 @@ def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
         if not (np.max(np.abs(r)) <= tol):
             worst = int(np.argmax(np.abs(r)))
             out.append(
-                f"equal_length: {names[worst]} margin {-float(np.max(np.abs(r))):.6g}"
+                f"equal_length: {names[worst]} margin "
+                f"{tol - float(np.max(np.abs(r))):.6g}"
             )
     return out
 
