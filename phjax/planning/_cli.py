@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 
@@ -111,16 +112,20 @@ def _summary(result, path) -> str:
     lines = [
         f"{result.scenario}: {status} ({result.method}, {result.dimension}D, "
         f"compile {t['compile']:.2f} s, solve {t['solve']:.3f} s)",
-        "  margins: " + ", ".join(f"{k} {v:.4g}" for k, v in result.margins.items()),
+        "  margins: " + ", ".join(
+            f"{k} {v:.4g}" if math.isfinite(v) else f"{k} n/a"
+            for k, v in result.margins.items()
+        ),
     ]
     for i, name in enumerate(result.names):
         extra = (
             f", max|tau| {result.max_torsion[i]:.4f}" if result.dimension == 3 else ""
         )
+        c = float(result.min_clearance[i])
         lines.append(
             f"  {name}: length {result.length[i]:.4f} m, max|kappa| "
             f"{result.max_curvature[i]:.4f}{extra}, clearance "
-            f"{result.min_clearance[i]:.4g} m"
+            + (f"{c:.4g} m" if math.isfinite(c) else "none (no obstacle)")
         )
     if len(result.names) > 1:
         lines.append(f"  min separation {result.min_separation:.4f} m")
