@@ -465,6 +465,23 @@ def test_equal_length_detour_retimes_the_others(equal_length_flights):
     assert abs(l1 / 2.0 - t_arr) <= 1e-3
     np.testing.assert_allclose(r.arrival_times, [l1 / 2.0, t_arr], atol=1e-3)
     np.testing.assert_allclose(r.speeds, [2.0, v])
+    # result.json: UAV1 keeps its airspeed, UAV2 carries its speed profile, and
+    # the exports time both to the simulated arrival
+    from phjax.avoidance._cli import result_dict
+    from phjax.export import load_paths, timed_trajectories
+
+    d = result_dict(sc, r, "thesis")
+    assert d["vehicles"][0]["speed"] == 2.0 and "speed_profile" not in d["vehicles"][0]
+    prof = d["vehicles"][1]["speed_profile"]
+    assert "speed" not in d["vehicles"][1] and prof[0]["from_m"] == 0.0
+    assert prof[-1]["speed"] == v  # from where it was flown at 2 m/s until then
+    np.testing.assert_allclose(prof[-1]["from_m"], 2.0 * r.retimings[0]["time_s"])
+    assert len(prof) == (2 if r.retimings[0]["time_s"] > 0 else 1)
+    paths = load_paths(d)
+    np.testing.assert_allclose([p.duration for p in paths], r.arrival_times, rtol=1e-9)
+    tr = timed_trajectories(paths, dt=0.5)
+    np.testing.assert_allclose([x.t[-1] for x in tr], r.arrival_times, rtol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(tr[1].velocity[-1]), v, rtol=1e-9)
 
 
 def test_equal_length_outside_speed_range_reports_spread(equal_length_flights):

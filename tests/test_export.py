@@ -392,6 +392,43 @@ def test_wpl_loads_with_pymavlink(result3d, tmp_path):
     np.testing.assert_allclose(enu, pos, atol=2e-5)
 
 
+def test_speed_profile_times_csv_and_commands_speed_changes(tmp_path):
+    """A 30 m straight line flown at 2 m/s for 10 m, then 4 m/s (a re-timed
+    vehicle's ``speed_profile``): closed forms x(t) = 2t up to 5 s, then
+    10 + 4 (t - 5), arriving at 10 s; the .plan and the .waypoints command the
+    new airspeed (DO_CHANGE_SPEED, 178) before the first waypoint at or past
+    10 m, and pymavlink loads it."""
+    mavwp = pytest.importorskip("pymavlink.mavwp")
+    rec = {"vehicles": [{
+        "name": "R",
+        "speed_profile": [{"from_m": 0, "speed": 2.0}, {"from_m": 10.0, "speed": 4.0}],
+        "segments": [{"control_points": np.linspace([0.0, 0.0], [30.0, 0.0], 6)
+                      .tolist()}]}]}
+    (p,) = load_paths(rec)
+    assert p.speed == 2.0 and p.duration == pytest.approx(10.0, rel=1e-12)
+    (tr,) = timed_trajectories((p,), dt=0.5)
+    t = tr.t
+    want = np.where(t <= 5.0, 2.0 * t, 10.0 + 4.0 * (t - 5.0))
+    assert t[-1] == pytest.approx(10.0, rel=1e-12)
+    np.testing.assert_allclose(tr.position[:, 0], want, atol=1e-9)
+    np.testing.assert_allclose(tr.velocity[:, 0], np.where(want < 10.0, 2.0, 4.0))
+    (plan,) = export_paths((p,), "plan", tmp_path, home=HOME, spacing=4.0)
+    items = json.loads(Path(plan).read_text())["mission"]["items"]
+    cmds = [it["command"] for it in items]
+    # waypoints at 0, 4, 8, 12, ... m: the change comes before the one at 12 m
+    assert cmds[:3] == [16, 16, 16] and cmds[3] == 178 and cmds[4:].count(178) == 0
+    assert items[3]["params"][:3] == [0.0, 4.0, -1.0] and items[3]["frame"] == 2
+    (wpl,) = export_paths((p,), "wpl", tmp_path, home=HOME, spacing=4.0)
+    loader = mavwp.MAVWPLoader()
+    assert loader.load(wpl) == len(items) + 1
+    w = loader.wp(4)  # home first
+    assert (w.command, w.frame, w.param2) == (178, 2, 4.0)
+    bad = json.loads(json.dumps(rec))
+    bad["vehicles"][0]["speed_profile"][1]["from_m"] = 0.0
+    with pytest.raises(ExportError, match=r"speed_profile\[1\].from_m: must exceed"):
+        load_paths(bad)
+
+
 def test_geojson_rfc7946_structure(result2d, result3d, tmp_path):
     paths = load_paths(result2d)
     (path,) = export_paths(paths, "geojson", tmp_path, home=HOME, spacing=1.0)

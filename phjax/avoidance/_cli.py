@@ -88,6 +88,22 @@ def _num(x):
     return x if x == x and abs(x) != float("inf") else None
 
 
+def _speed_profile(v0: float, name: str, retimings) -> list[dict]:
+    """``[{from_m, speed}]`` of a re-timed vehicle: it flies at exact arc length
+    ``∫ V dt``, so each re-timing at ``time_s`` starts at the arc length flown
+    by then."""
+    prof, s, t, v = [{"from_m": 0.0, "speed": float(v0)}], 0.0, 0.0, float(v0)
+    for r in sorted((r for r in retimings if r["vehicle"] == name),
+                    key=lambda r: r["time_s"]):
+        s += v * (r["time_s"] - t)
+        t, v = r["time_s"], float(r["speed_to"])
+        if s <= prof[-1]["from_m"]:  # re-timed where the last stretch starts
+            prof[-1]["speed"] = v
+        else:
+            prof.append({"from_m": s, "speed": v})
+    return prof
+
+
 def result_dict(scenario, res, method) -> dict:
     """``result.json``: planner vehicle schema for the flown paths plus events."""
     import numpy as np
@@ -133,6 +149,10 @@ def result_dict(scenario, res, method) -> dict:
         )
         if name not in retimed:  # one airspeed the whole flight: exports time it
             vehicles[-1]["speed"] = float(speeds[i])
+        else:
+            vehicles[-1]["speed_profile"] = _speed_profile(
+                scenario.vehicles[i].speed, name, res.retimings
+            )
     events = []
     for e in res.events:
         events.append(

@@ -50,6 +50,7 @@ __all__ = [
     "geojson",
     "output_names",
     "qgc_plan",
+    "speed_changes",
     "timed_trajectories",
     "trajectory_csv",
     "waypoints",
@@ -60,8 +61,8 @@ FORMATS = ("csv", "plan", "wpl", "geojson")
 CSV_COLUMNS = (
     "t", "x", "y", "z", "vx", "vy", "vz", "heading", "climb", "curvature", "torsion"
 )  # fmt: skip
-MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_TAKEOFF = 16, 22
-MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT = 0, 3
+MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_TAKEOFF, MAV_CMD_DO_CHANGE_SPEED = 16, 22, 178
+MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV_FRAME_MISSION = 0, 3, 2
 FIRMWARE = {"px4": 12, "ardupilot": 3, "generic": 0}  # MAV_AUTOPILOT
 MAV_TYPE_FIXED_WING = 1
 
@@ -141,14 +142,12 @@ def timed_trajectories(paths, *, dt: float = 0.1) -> tuple[Trajectory, ...]:
     """
     dt = _positive("dt", dt)
     speeds = [_need_speed(p) for p in paths]
-    times = [_grid(p.length / v, dt) for p, v in zip(paths, speeds, strict=True)]
-    s_list = [
-        np.minimum(t * v, p.length)
-        for p, t, v in zip(paths, times, speeds, strict=True)
-    ]
+    times = [_grid(p.duration, dt) for p in paths]
+    # at one airspeed s = V t; with a speed profile, piecewise so
+    s_list = [p.arc_at_time(t) for p, t in zip(paths, times, strict=True)]
     states = sample_paths(paths, s_list)
     out = []
-    for p, t, v, st in zip(paths, times, speeds, states, strict=True):
+    for p, t, v, s, st in zip(paths, times, speeds, s_list, states, strict=True):
         tan = _to3(st["tangent"])
         out.append(
             Trajectory(
@@ -157,7 +156,7 @@ def timed_trajectories(paths, *, dt: float = 0.1) -> tuple[Trajectory, ...]:
                 length=p.length,
                 t=t,
                 position=_to3(st["position"]),
-                velocity=v * tan,
+                velocity=p.speed_at_arc(s)[:, None] * tan,
                 heading=np.arctan2(tan[:, 1], tan[:, 0]),
                 climb=np.arctan2(tan[:, 2], np.hypot(tan[:, 0], tan[:, 1])),
                 curvature=st["curvature"],
@@ -234,13 +233,32 @@ def waypoints(paths, home, *, spacing: float = 5.0, altitude: float = 0.0):
     return out
 
 
-def _items(lla: np.ndarray, takeoff: bool) -> list[tuple[int, list]]:
-    """``(command, params[7])`` per mission item; NaN yaw = unchanged."""
+def speed_changes(path: VehiclePath, s: np.ndarray) -> list[tuple[int, float]]:
+    """``(waypoint index, airspeed)`` where ``path``'s speed profile changes:
+    the new speed is commanded before the first waypoint (arc lengths ``s``) at
+    or past the change (none for one airspeed)."""
+    if not path.profile:
+        return []
+    out = []
+    for s0, v in path.profile[1:]:
+        j = int(np.searchsorted(s, s0 - 1e-9, side="left"))
+        if j < len(s):
+            out.append((j, float(v)))
+    return out
+
+
+def _items(lla: np.ndarray, takeoff: bool, changes=()) -> list[tuple[int, list]]:
+    """``(command, params[7])`` per mission item; NaN yaw = unchanged.
+    ``changes``: ``(waypoint index, airspeed)`` for DO_CHANGE_SPEED items."""
     items = []
     if takeoff:
         lat, lon, alt = lla[0]
         items.append((MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, math.nan, lat, lon, alt]))
-    for lat, lon, alt in lla:
+    at = dict(changes)
+    for j, (lat, lon, alt) in enumerate(lla):
+        if j in at:  # airspeed (type 0), no throttle change (-1)
+            items.append((MAV_CMD_DO_CHANGE_SPEED, [0.0, at[j], -1.0, 0.0, 0.0, 0.0,
+                                                    0.0]))
         items.append((MAV_CMD_NAV_WAYPOINT, [0.0, 0.0, 0.0, math.nan, lat, lon, alt]))
     return items
 
@@ -252,6 +270,7 @@ def qgc_plan(
     cruise_speed: float,
     firmware: str = "px4",
     takeoff: bool = False,
+    changes=(),
 ) -> dict:
     """A QGroundControl ``.plan`` document (a JSON-able dict).
 
@@ -261,6 +280,8 @@ def qgc_plan(
         cruise_speed: [m/s].
         firmware: ``"px4"`` (MAV_AUTOPILOT 12), ``"ardupilot"`` (3), ``"generic"``.
         takeoff: start with a NAV_TAKEOFF item to the first waypoint's altitude.
+        changes: ``(waypoint index, airspeed)``: a DO_CHANGE_SPEED item before
+            those waypoints (:func:`speed_changes`).
 
     Returns:
         ``{"fileType": "Plan", "version": 1, ...}`` as QGroundControl writes it.
@@ -270,7 +291,13 @@ def qgc_plan(
             "firmware", "", f"must be one of {sorted(FIRMWARE)}, got {firmware!r}"
         )
     items = []
-    for j, (cmd, params) in enumerate(_items(lla, takeoff)):
+    for j, (cmd, params) in enumerate(_items(lla, takeoff, changes)):
+        if cmd == MAV_CMD_DO_CHANGE_SPEED:  # not a position: no altitude keys
+            items.append({"autoContinue": True, "command": cmd, "doJumpId": j + 1,
+                          "frame": MAV_FRAME_MISSION,
+                          "params": [float(x) for x in params],
+                          "type": "SimpleItem"})
+            continue
         items.append(
             {
                 "AMSLAltAboveTerrain": None,
@@ -303,8 +330,9 @@ def qgc_plan(
     }
 
 
-def wpl_text(lla: np.ndarray, home, *, takeoff: bool = False) -> str:
-    """A MAVLink ``QGC WPL 110`` waypoint file (home first, then the items)."""
+def wpl_text(lla: np.ndarray, home, *, takeoff: bool = False, changes=()) -> str:
+    """A MAVLink ``QGC WPL 110`` waypoint file (home first, then the items;
+    ``changes`` as :func:`qgc_plan`'s)."""
     h = np.asarray(home, dtype=float)
 
     def row(seq, current, frame, cmd, params):
@@ -318,8 +346,10 @@ def wpl_text(lla: np.ndarray, home, *, takeoff: bool = False) -> str:
 
     lines = ["QGC WPL 110"]
     lines.append(row(0, 1, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, [0, 0, 0, 0, *h]))
-    for j, (cmd, params) in enumerate(_items(lla, takeoff)):
-        lines.append(row(j + 1, 0, MAV_FRAME_GLOBAL_RELATIVE_ALT, cmd, params))
+    for j, (cmd, params) in enumerate(_items(lla, takeoff, changes)):
+        frame = (MAV_FRAME_MISSION if cmd == MAV_CMD_DO_CHANGE_SPEED
+                 else MAV_FRAME_GLOBAL_RELATIVE_ALT)
+        lines.append(row(j + 1, 0, frame, cmd, params))
     return "\n".join(lines) + "\n"
 
 
@@ -345,8 +375,10 @@ def geojson(paths, home, *, spacing: float = 5.0, altitude: float = 0.0) -> dict
                 "properties": {
                     "name": p.name,
                     "length_m": p.length,
-                    "duration_s": None if p.speed is None else p.length / p.speed,
+                    "duration_s": None if p.speed is None else p.duration,
                     "speed_mps": p.speed,
+                    **({} if not p.profile else {"speed_profile": [
+                        {"from_m": a, "speed": v} for a, v in p.profile]}),
                 },
             }
         )
@@ -423,15 +455,19 @@ def export_paths(
                         cruise_speed=_need_speed(p),
                         firmware=firmware,
                         takeoff=takeoff,
+                        changes=speed_changes(p, s),
                     ),
                     indent=4,
                     allow_nan=False,
                 )
                 + "\n"
-                for p, (_, lla) in zip(paths, wps, strict=True)
+                for p, (s, lla) in zip(paths, wps, strict=True)
             ]
         else:
-            texts = [wpl_text(lla, home, takeoff=takeoff) for _, lla in wps]
+            texts = [
+                wpl_text(lla, home, takeoff=takeoff, changes=speed_changes(p, s))
+                for p, (s, lla) in zip(paths, wps, strict=True)
+            ]
     for f, text in zip(files, texts, strict=True):
         atomic_write_text(f, text)
     return files

@@ -7,6 +7,11 @@ The vehicle schema (``phjax plan``'s ``result.json``; the mission's
                    "segments": [{"control_points": [[x, y(, z)] * 6]}, ...]},
                   ...]}
 
+A vehicle whose airspeed changes in flight (``phjax avoid`` re-times vehicles
+for simultaneous arrival) carries ``"speed_profile": [{"from_m": 0, "speed":
+V0}, {"from_m": s1, "speed": V1}, ...]`` instead: airspeed ``V_k`` from chain
+arc length ``s_k`` on (piecewise constant; the first entry starts at 0).
+
 Each segment is a PH quintic; its preimage is recovered from the control
 points (:func:`preimage_from_control_points`), so lengths and the
 arc-length parametrisation are exact (:func:`phjax.arc_length`,
@@ -57,14 +62,45 @@ class VehiclePath:
     Attributes:
         name: vehicle name.
         curves: :class:`phjax.PHQuintic` with batch ``(segment,)``, in order.
-        speed: constant airspeed [m/s] or None (not in the file, none given).
+        speed: airspeed [m/s] (the first of ``profile``'s) or None (not in the
+            file, none given).
         lengths: ``(segment,)`` exact segment lengths [m] (NumPy).
+        profile: ``((s_0 = 0, V_0), (s_1, V_1), ...)``: airspeed ``V_k`` from
+            arc length ``s_k`` on, or None (``speed`` throughout).
     """
 
     name: str
     curves: PHQuintic
     speed: float | None
     lengths: np.ndarray
+    profile: tuple | None = None
+
+    def _breaks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc lengths ``s_k``, speeds ``V_k`` and times ``T_k`` at which each
+        constant-speed stretch starts (only the stretches before the end)."""
+        if self.speed is None:
+            raise ExportError(self.name, "speed", "unknown; pass speed=/--speed")
+        prof = self.profile or ((0.0, self.speed),)
+        s0 = np.array([p[0] for p in prof], dtype=float)
+        v = np.array([p[1] for p in prof], dtype=float)
+        keep = (s0 < self.length) | (np.arange(len(s0)) == 0)
+        s0, v = s0[keep], v[keep]
+        span = np.diff(np.append(s0, self.length))
+        return s0, v, np.concatenate([[0.0], np.cumsum(span / v)])
+
+    def arc_at_time(self, t) -> np.ndarray:
+        """Chain arc length [m] flown at times ``t`` [s] (clipped to the path)."""
+        s0, v, t0 = self._breaks()
+        t = np.asarray(t, dtype=float)
+        k = np.clip(np.searchsorted(t0[:-1], t, side="right") - 1, 0, len(v) - 1)
+        return np.clip(s0[k] + v[k] * (t - t0[k]), 0.0, self.length)
+
+    def speed_at_arc(self, s) -> np.ndarray:
+        """Airspeed [m/s] at chain arc lengths ``s``."""
+        s0, v, _ = self._breaks()
+        k = np.clip(np.searchsorted(s0, np.asarray(s, float), side="right") - 1, 0,
+                    len(v) - 1)
+        return v[k]
 
     @property
     def dimension(self) -> int:
@@ -77,10 +113,8 @@ class VehiclePath:
 
     @property
     def duration(self) -> float:
-        """Flight time ``length / speed`` [s]; needs a speed."""
-        if self.speed is None:
-            raise ExportError(self.name, "speed", "unknown; pass speed=/--speed")
-        return self.length / self.speed
+        """Flight time [s] (``length / speed`` at one speed); needs a speed."""
+        return float(self._breaks()[2][-1])
 
 
 def _positive(source, field, value) -> float:
@@ -109,7 +143,7 @@ def _read(source) -> tuple[dict, str]:
         raise ExportError(path, "", f"invalid JSON: {e}") from None
 
 
-def _vehicle(src: str, i: int, rec, dim_hint) -> tuple[str, np.ndarray, float | None]:
+def _vehicle(src: str, i: int, rec, dim_hint) -> tuple:
     where = f"vehicles[{i}]"
     if not isinstance(rec, dict):
         raise ExportError(src, where, f"must be an object, got {type(rec).__name__}")
@@ -151,7 +185,35 @@ def _vehicle(src: str, i: int, rec, dim_hint) -> tuple[str, np.ndarray, float | 
     speed = rec.get("speed")
     if speed is not None:
         speed = _positive(src, f"{where}.speed", speed)
-    return name, cp, speed
+    profile = rec.get("speed_profile")
+    if profile is not None:
+        profile = _profile(src, f"{where}.speed_profile", profile)
+        speed = profile[0][1]
+    return name, cp, speed, profile
+
+
+def _profile(src, where, prof) -> tuple:
+    """Validated ``((from_m, speed), ...)``: from 0, increasing, speeds > 0."""
+    if not isinstance(prof, list) or not prof:
+        raise ExportError(src, where, "must be a non-empty list of "
+                          "{from_m, speed} objects")
+    out = []
+    for k, e in enumerate(prof):
+        f = f"{where}[{k}]"
+        if not isinstance(e, dict) or set(e) != {"from_m", "speed"}:
+            raise ExportError(src, f, f"must be an object with keys from_m and "
+                              f"speed, got {e!r}"[:120])
+        s0 = e["from_m"]
+        if (isinstance(s0, bool) or not isinstance(s0, (int, float))
+                or not math.isfinite(s0) or s0 < 0):
+            raise ExportError(src, f"{f}.from_m", f"must be a number >= 0, got {s0!r}")
+        if k == 0 and s0 != 0:
+            raise ExportError(src, f"{f}.from_m", f"must be 0 (the start), got {s0!r}")
+        if k and s0 <= out[-1][0]:
+            raise ExportError(src, f"{f}.from_m", f"must exceed the previous entry's "
+                              f"{out[-1][0]!r}, got {s0!r}")
+        out.append((float(s0), _positive(src, f"{f}.speed", e["speed"])))
+    return tuple(out)
 
 
 def load_paths(source, *, speed: float | None = None) -> tuple[VehiclePath, ...]:
@@ -192,7 +254,7 @@ def load_paths(source, *, speed: float | None = None) -> tuple[VehiclePath, ...]
             raise ExportError(src, f"vehicles[{i}].name", f"duplicate name {n!r}")
     dtype = jnp.result_type(float)
     out = []
-    for i, (name, cp, v) in enumerate(recs):
+    for i, (name, cp, v, prof) in enumerate(recs):
         try:
             pre = preimage_from_control_points(cp, name="control_points")
         except ValueError as e:
@@ -201,7 +263,9 @@ def load_paths(source, *, speed: float | None = None) -> tuple[VehiclePath, ...]
             jnp.asarray(cp[:, 0], dtype=dtype), jnp.asarray(pre, dtype=dtype)
         )
         lengths = np.asarray(arc_length(curves), dtype=float)
-        out.append(VehiclePath(name, curves, v if v is not None else speed, lengths))
+        out.append(
+            VehiclePath(name, curves, v if v is not None else speed, lengths, prof)
+        )
     return tuple(out)
 
 
