@@ -242,7 +242,7 @@ def speed_changes(path: VehiclePath, s: np.ndarray) -> list[tuple[int, float]]:
     out = []
     for s0, v in path.profile[1:]:
         j = int(np.searchsorted(s, s0 - 1e-9, side="left"))
-        if j < len(s):
+        if s0 < path.length and j < len(s):  # a change at the end flies nowhere
             out.append((j, float(v)))
     return out
 
