@@ -133,6 +133,22 @@ def test_track_refuses_existing_output_before_tracking(tmp_path, capsys):
     assert not (tmp_path / "n").exists()
 
 
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--seed", "-5"], "--seed must lie in [0, 2**31), got -5"),
+        (["--speed-range", "1.2", "0.9"],
+         "--speed-range: must be LO HI with 0 < LO <= 1 <= HI, got 1.2 0.9"),
+    ],
+    ids=["seed", "speed-range"],
+)
+def test_avoid_bad_flags_exit_2_and_create_nothing(tmp_path, capsys, flags, message):
+    out = tmp_path / "o"
+    assert main(["avoid", "avoid-table-6-1", "--out", str(out), *flags]) == 2
+    assert capsys.readouterr().err == f"phjax avoid: error: {message}\n"
+    assert not out.exists()
+
+
 def test_plan_bad_scenario_and_debug(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\ndimension = 4\n')
