@@ -13,6 +13,7 @@ unless ``--force``).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -67,8 +68,9 @@ def _summary(res, path) -> str:
         f"NEES {m['nees_mean']:.2f}",
         f"  max|kappa| {m['max_curvature']:.4f} (margin {m['curvature_margin']:.4g}), "
         f"curvature jump {m['curvature_jump']:.2g}, min separation "
-        f"{m['min_separation']:.2f} m (margin {m['separation_margin']:.2f} m), "
-        f"max comm distance "
+        + (f"{m['min_separation']:.2f} m (margin {m['separation_margin']:.2f} m), "
+           if math.isfinite(m["min_separation"]) else "n/a (no two UAVs in flight), ")
+        + "max comm distance "
         f"{m['max_comm_distance']:.1f} m",
         f"  wrote {path}",
     ])
