@@ -114,6 +114,17 @@ def save_figure(fig, path, **kwargs) -> str:
     return os.fspath(path)
 
 
+def check_seed(seed: int) -> int:
+    """``--seed`` of every verb: an int32 seed, ``[0, 2**31)``.
+
+    Raises:
+        CLIError: outside that range.
+    """
+    if not 0 <= seed < 2**31:
+        raise CLIError(f"--seed must lie in [0, 2**31), got {seed}")
+    return seed
+
+
 def prepare_out_dir(out, names: Iterable[str] = (), *, force: bool = False) -> str:
     """Create the output folder and refuse to overwrite unless ``force``.
 

@@ -193,13 +193,12 @@ def run_avoid(args) -> int:
     (errors raise; ``phjax.cli`` turns them into one line and exit 2)."""
     import jax
 
-    from .._io import CLIError, prepare_out_dir
+    from .._io import CLIError, check_seed, prepare_out_dir
     from ..planning import load_scenario, parse_cameras
     from ._simulate import parse_popups
 
     # the flags first: bad input creates nothing
-    if not 0 <= args.seed < 2**31:
-        raise CLIError(f"--seed must lie in [0, 2**31), got {args.seed}")
+    check_seed(args.seed)
     lo, hi = args.speed_range
     if not (0 < lo <= 1 <= hi and math.isfinite(hi)):
         raise CLIError(f"--speed-range: must be LO HI with 0 < LO <= 1 <= HI, got "

@@ -81,9 +81,12 @@ def run_export(args: argparse.Namespace) -> int:
         firmware=args.firmware,
     )
     for p in paths:
-        t = (f", {p.duration:.2f} s at {p.speed:g} m/s"
-             + (f" (then {', '.join(f'{v:g}' for _, v in p.profile[1:])})"
-                if p.profile and len(p.profile) > 1 else "")) if p.speed else ""
+        t = ""
+        if p.speed:
+            t = f", {p.duration:.2f} s at {p.speed:g} m/s"
+            later = [f"{v:g}" for _, v in (p.profile or ())[1:]]
+            if later:
+                t += f" (then {', '.join(later)})"
         print(f"  {p.name}: {p.length:.3f} m{t}")
     print(f"wrote {len(files)} {args.format} file(s) to {out}")
     return 0

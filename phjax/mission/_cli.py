@@ -17,7 +17,14 @@ import argparse
 import sys
 import time
 
-from .._io import EXIT_INFEASIBLE, EXIT_OK, CLIError, prepare_out_dir, print_error
+from .._io import (
+    EXIT_INFEASIBLE,
+    EXIT_OK,
+    CLIError,
+    check_seed,
+    prepare_out_dir,
+    print_error,
+)
 
 __all__ = ["add_mission_parser", "run_mission_cli"]
 
@@ -102,8 +109,7 @@ def run_mission_cli(args) -> int:
     scenario = load_scenario(args.scenario)  # ScenarioError: one line, exit 2
     cfg = parse_mission(scenario)
     _validate(scenario, cfg)
-    if not 0 <= args.seed < 2**31:
-        raise CLIError(f"--seed must lie in [0, 2**31), got {args.seed}")
+    check_seed(args.seed)
     if args.time_limit is not None and not args.time_limit >= 0:
         raise CLIError(f"--time-limit must be a number >= 0, got {args.time_limit}")
     out = prepare_out_dir(args.out, _outputs(not args.no_figures, not args.no_gif),

@@ -24,7 +24,14 @@ import math
 import os
 import sys
 
-from .._io import CLIError, atomic_write_text, prepare_out_dir, print_error, run_verb
+from .._io import (
+    CLIError,
+    atomic_write_text,
+    check_seed,
+    prepare_out_dir,
+    print_error,
+    run_verb,
+)
 
 __all__ = ["add_plan_parser", "main", "run_plan"]
 
@@ -146,8 +153,7 @@ def run_plan(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)  # ScenarioError: one line, exit 2
     seed = scenario.options.seed if args.seed is None else args.seed
-    if not 0 <= seed < 2**31:
-        raise CLIError(f"--seed must lie in [0, 2**31), got {seed}")
+    check_seed(seed)
     if not args.time_limit >= 0:
         raise CLIError(f"--time-limit must be a number >= 0, got {args.time_limit}")
     out = prepare_out_dir(

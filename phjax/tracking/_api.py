@@ -114,8 +114,10 @@ class TrackingResult:
 
 def _no_pair(x) -> float:
     """A per-step pair statistic, inf where no two UAVs flew together (the
-    loop's placeholder 1e9)."""
-    return math.inf if x >= 1e8 else float(x)
+    loop's placeholder :data:`NO_PAIR`)."""
+    from ._loop import NO_PAIR
+
+    return math.inf if x >= NO_PAIR else float(x)
 
 
 def _num(x):

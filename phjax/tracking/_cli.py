@@ -92,14 +92,14 @@ def run_track(args) -> int:
         return _error(e)
     if args.runs < 1:
         return _error(f"--runs must be at least 1, got {args.runs}")
-    if args.seed is not None and not 0 <= args.seed < 2**31:
-        return _error(f"--seed must lie in [0, 2**31), got {args.seed}")
-    from .._io import CLIError, prepare_out_dir
+    from .._io import CLIError, check_seed, prepare_out_dir
 
     names = ["result.json"]
     if not args.no_figures:
         names += ["paths.png", "errors.png", "coverage.png"]
     try:
+        if args.seed is not None:
+            check_seed(args.seed)
         out = prepare_out_dir(args.out, names, force=getattr(args, "force", False))
     except CLIError as e:
         return _error(e)

@@ -355,13 +355,17 @@ def _piece_curvature(pre, nodes):
     return safe_div(2.0 * (w[..., 0] * dw[..., 1] - w[..., 1] * dw[..., 0]), n2 * n2)
 
 
+#: Pair statistics (``min_sep``, ``min_dist``) of a step without two live UAVs.
+NO_PAIR = 1e9
+
+
 def _pairs(c, alive, rs):
     n = c.shape[0]
     diff = c[:, None, :] - c[None, :, :]
     dist = safe_norm(diff)
     pair = jnp.triu(jnp.ones((n, n), bool), 1) & alive[:, None] & alive[None, :]
     need = rs[:, None] + rs[None, :]
-    big = jnp.asarray(1e9, c.dtype)
+    big = jnp.asarray(NO_PAIR, c.dtype)
     min_sep = jnp.min(jnp.where(pair, dist - need, big))
     min_d = jnp.min(jnp.where(pair, dist, big))
     max_d = jnp.max(jnp.where(pair, dist, 0.0))
