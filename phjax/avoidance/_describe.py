@@ -145,6 +145,7 @@ def describe_obstacle(points, viewer, *, mask=None) -> ObstacleDescription:
     return _describe(points, viewer, m)
 
 
+@jax.jit
 def _describe(points, viewer, mask) -> ObstacleDescription:
     dtype = points.dtype
     rel = points[:, :2] - viewer[:2]
@@ -191,6 +192,7 @@ def _describe(points, viewer, mask) -> ObstacleDescription:
     )
 
 
+@functools.partial(jax.jit, static_argnames="num_samples")
 def path_clearance(curves, seg_mask, obstacle_lo, obstacle_hi, *, num_samples=400):
     """Smallest distance of chains to axis-aligned boxes (the conflict test).
 

@@ -117,43 +117,131 @@ def _lift(curves):
     return PHQuintic(cp3, jnp.concatenate([w[..., :1], z, z, w[..., 1:]], -1))
 
 
+# The event loop runs on the host. Its array work goes through these compiled
+# helpers: one program per chain size (a handful per flight) instead of one
+# small program per array operation, whose lowering and cache reads were most
+# of a warm run's flight stage.
+
+
+@jax.jit
+def _arc_lengths(curves):
+    from .. import arc_length
+
+    return arc_length(curves)
+
+
+def _take(curves, k):
+    return jax.tree_util.tree_map(lambda a: a[k], curves)
+
+
+@jax.jit
+def _params_at(curves, k, local):
+    """Parameters of segments ``k`` ``(T,)`` at arc lengths ``local`` ``(T,)``."""
+    from .. import param_at_arc_length
+
+    return param_at_arc_length(_take(curves, k), local[..., None])[..., 0]
+
+
+@jax.jit
+def _kinematics_at(curves, k, t):
+    """Position, first and second derivative of segment ``k`` at ``t`` (scalars)."""
+    from .. import evaluate
+
+    seg, tt = _take(curves, k), t[None]
+    return tuple(evaluate(seg, tt, derivative=d)[0] for d in (0, 1, 2))
+
+
+@jax.jit
+def _split_at(curves, k, t):
+    return split_segment(_take(curves, k), t)
+
+
+@jax.jit
+def _positions_at(curves, k, t):
+    """Positions on segments ``k`` ``(T,)`` at parameters ``t`` ``(T,)``."""
+    from .. import evaluate
+
+    return evaluate(curves, t)[k, jnp.arange(t.shape[0])]
+
+
+@jax.jit
+def _frames_at(curves, mask, k, t):
+    """Positions ``(T, 3)`` and RMF frames ``(T, 3, 3)`` of the lifted chain."""
+    from .. import chain_rmf_frames, evaluate
+
+    lifted = _lift(curves)
+    tk = jnp.broadcast_to(t, (mask.shape[0], t.shape[0]))
+    fr = chain_rmf_frames(lifted, tk, mask=mask)
+    n = jnp.arange(t.shape[0])
+    return evaluate(lifted, t)[k, n], fr[k, n]
+
+
+@jax.jit
+def _in_view(camera, frames, tilt, centres, points):
+    """Camera poses ``(T, 3, 3)`` and the field-of-view test ``(T, P)`` of
+    ``points`` ``(P, 3)`` from ``centres`` ``(T, 3)``."""
+    from .. import camera_pose_from_frame, in_field_of_view
+
+    R = camera_pose_from_frame(frames, tilt)
+    return R, in_field_of_view(camera, R[:, None], centres[:, None], points[None])
+
+
+@jax.jit
+def _triangulate_jit(centres, bearings, position_sigma, bearing_sigma):
+    from .. import triangulate
+
+    tri = triangulate(centres, bearings, position_sigma=position_sigma,
+                      bearing_sigma=bearing_sigma)
+    return tri.estimate, tri.covariance
+
+
+def _triangulate_views(centres, bearings, position_sigma, bearing_sigma):
+    """Estimates ``(P, 3)`` and covariances ``(P, 3, 3)`` of ``P`` points seen
+    from two cameras each ``(P, 2, 3)``; ``P`` is padded to a capacity bucket
+    (copies of the first point), so few point counts compile."""
+    from ..planning._compile import bucket_capacity
+
+    n = centres.shape[0]
+    rows = np.concatenate([np.arange(n), np.zeros(bucket_capacity(n) - n, int)])
+    est, cov = _triangulate_jit(centres[rows], bearings[rows], position_sigma,
+                                bearing_sigma)
+    return np.asarray(est)[:n], np.asarray(cov)[:n]
+
+
+@jax.jit
+def _evaluate(curves, t):
+    from .. import evaluate
+
+    return evaluate(curves, t)
+
+
 class _Chain:
     """A vehicle's current plan: segments flown from arc length 0 at time ``t0``."""
 
     def __init__(self, curves, mask, t0, speed):
-        from .. import arc_length
-
         self.curves = curves
         self.mask = np.asarray(mask, bool)
         self.t0 = float(t0)
         self.speed = float(speed)
-        self.seg_len = np.where(self.mask, np.asarray(arc_length(curves)), 0.0)
+        self.seg_len = np.where(self.mask, np.asarray(_arc_lengths(curves)), 0.0)
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum[-1])
 
     def locate(self, s):
         """Segment index and parameter at arc lengths ``s`` (array)."""
-        from .. import param_at_arc_length
-
         s = np.clip(np.asarray(s, float), 0.0, self.length)
         n = int(self.mask.sum())
         k = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, n - 1)
         local = np.clip(s - self.cum[k], 0.0, self.seg_len[k])
-        seg = jax.tree_util.tree_map(lambda a: a[k], self.curves)
-        t = np.asarray(param_at_arc_length(seg, jnp.asarray(local)[..., None]))[..., 0]
+        t = np.asarray(_params_at(self.curves, k, local.astype(self.curves.dtype)))
         return k, np.clip(t, 0.0, 1.0)
 
     def state(self, time):
         """Position, unit tangent and curvature at ``time`` (a float)."""
-        from .. import evaluate
-
         s = self.speed * (time - self.t0)
         k, t = self.locate(np.array([s]))
-        seg = jax.tree_util.tree_map(lambda a: a[int(k[0])], self.curves)
-        tt = jnp.asarray(t)
-        d1 = np.asarray(evaluate(seg, tt, derivative=1))[0]
-        d2 = np.asarray(evaluate(seg, tt, derivative=2))[0]
-        p = np.asarray(evaluate(seg, tt))[0]
+        p, d1, d2 = map(np.asarray, _kinematics_at(
+            self.curves, k[0], t[0].astype(self.curves.dtype)))
         sp = np.linalg.norm(d1)
         if d1.shape[0] == 2:
             kap = np.array([(d1[0] * d2[1] - d1[1] * d2[0]) / sp**3])
@@ -164,8 +252,8 @@ class _Chain:
     def cut(self, time):
         """``(flown, remaining)``: lists of segments before/after ``time``."""
         _, _, _, k, t = self.state(time)
-        seg = jax.tree_util.tree_map(lambda a: a[k], self.curves)
-        left, right = split_segment(seg, t)
+        dtype = self.curves.dtype
+        left, right = _split_at(self.curves, np.int32(k), np.asarray(t, dtype))
         idx = np.flatnonzero(self.mask)
         flown = [self._seg(j) for j in idx if j < k] + ([left] if t > 1e-12 else [])
         rest = ([right] if t < 1 - 1e-12 else []) + [self._seg(j) for j in idx if j > k]
@@ -176,33 +264,24 @@ class _Chain:
 
     def positions(self, times):
         """Positions at ``times`` (clipped to the chain), ``(T, dim)``."""
-        from .. import evaluate
-
         s = self.speed * (np.asarray(times, float) - self.t0)
         k, t = self.locate(s)
-        pts = np.asarray(evaluate(self.curves, jnp.asarray(t)))  # (K, T, dim)
-        return pts[k, np.arange(len(k))]
+        return np.asarray(_positions_at(self.curves, k, t.astype(self.curves.dtype)))
 
     def frames(self, times):
         """Positions ``(T, 3)`` and RMF frames ``(T, 3, 3)`` at ``times``."""
-        from .. import chain_rmf_frames, evaluate
-
         s = self.speed * (np.asarray(times, float) - self.t0)
         k, t = self.locate(s)
-        lifted = _lift(self.curves)
-        tk = jnp.broadcast_to(jnp.asarray(t), (self.mask.shape[0], len(t)))
-        fr = np.asarray(chain_rmf_frames(lifted, tk, mask=jnp.asarray(self.mask)))
-        pts = np.asarray(evaluate(lifted, jnp.asarray(t)))
-        n = np.arange(len(k))
-        return pts[k, n], fr[k, n]
+        pts, fr = _frames_at(self.curves, self.mask, k, t.astype(self.curves.dtype))
+        return np.asarray(pts), np.asarray(fr)
 
 
 def _stack_segments(segs):
     from .. import PHQuintic
 
     return PHQuintic(
-        jnp.stack([s.control_points for s in segs]),
-        jnp.stack([s.preimage for s in segs]),
+        jnp.asarray(np.stack([np.asarray(s.control_points) for s in segs])),
+        jnp.asarray(np.stack([np.asarray(s.preimage) for s in segs])),
     )
 
 
@@ -331,8 +410,6 @@ def simulate_flight(
     Returns:
         :class:`FlightResult`.
     """
-    from .. import in_field_of_view, triangulate
-    from ..perception import camera_pose_from_frame
     from ..planning import parse_cameras
     from ._problem import AvoidanceLimits, FlightState
     from ._replan import replan_avoidance
@@ -409,11 +486,8 @@ def simulate_flight(
         vis_all = {}
         for i in range(n):
             c, fr = chains[i].frames(np.minimum(times, arrival(i)))
-            R = np.asarray(camera_pose_from_frame(jnp.asarray(fr), tilt))
             for j, (pts, nrm) in enumerate(bpts):
-                fov = np.asarray(
-                    in_field_of_view(camera, R[:, None], c[:, None], pts[None])
-                )
+                R, fov = map(np.asarray, _in_view(camera, fr, tilt, c, pts))
                 facing = np.einsum("pd,tpd->tp", nrm, c[:, None] - pts[None]) > 0
                 active = times >= popups[j].appears_at_s
                 flying = times <= arrival(i)
@@ -463,14 +537,11 @@ def simulate_flight(
                 d = d / np.linalg.norm(d, axis=-1, keepdims=True)
                 d = d + sigma_b * rng.standard_normal(d.shape)
                 cn = cs[None] + cams.gps_noise * rng.standard_normal((len(tp), 2, 3))
-                tri = triangulate(
-                    jnp.asarray(cn),
-                    jnp.asarray(d),
-                    position_sigma=max(cams.gps_noise, 1e-6),
-                    bearing_sigma=max(sigma_b, 1e-9),
+                tri_est, tri_cov = _triangulate_views(
+                    cn, d, max(cams.gps_noise, 1e-6), max(sigma_b, 1e-9)
                 )
-                est[sel] = np.asarray(tri.estimate)
-                cov = np.mean(np.asarray(tri.covariance), 0)
+                est[sel] = np.asarray(tri_est)
+                cov = np.mean(np.asarray(tri_cov), 0)
             if dim == 2:
                 est = est[:, :2]
             from ._describe import describe_obstacle
@@ -736,13 +807,18 @@ def hermite_plan(scenario):
     return c, np.ones((len(p0), 1), bool)
 
 
-def _join_gaps(name, p, u, kap, res):
+@jax.jit
+def _start_curvature(curves):
     from ..planning._costs import end_curvature_vectors
 
-    c = res.curves
-    p0 = np.asarray(c.control_points[0, 0])
-    d0 = 5.0 * np.asarray(c.control_points[0, 1] - c.control_points[0, 0])
-    k0 = np.asarray(end_curvature_vectors(c)[0][0])
+    return end_curvature_vectors(curves)[0][0]
+
+
+def _join_gaps(name, p, u, kap, res):
+    cp = np.asarray(res.curves.control_points)
+    p0 = cp[0, 0]
+    d0 = 5.0 * (cp[0, 1] - cp[0, 0])
+    k0 = np.asarray(_start_curvature(res.curves))
     return (
         name,
         float(np.linalg.norm(p0 - p)),
@@ -753,12 +829,10 @@ def _join_gaps(name, p, u, kap, res):
 
 def _true_clearance(path, obstacles, num=2000):
     """Smallest distance of a chain to exact obstacles (dense samples)."""
-    from .. import evaluate
-
     if not obstacles:
         return math.inf
-    t = jnp.linspace(0.0, 1.0, num, dtype=path.dtype)
-    pts = np.asarray(evaluate(path, t)).reshape(-1, path.dim)
+    t = np.linspace(0.0, 1.0, num).astype(path.dtype)
+    pts = np.asarray(_evaluate(path, t)).reshape(-1, path.dim)
     best = math.inf
     for ob in obstacles:
         if ob.is_ball:
