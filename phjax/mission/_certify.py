@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -98,17 +99,21 @@ def _positions(path, seg_len, s):
     return np.asarray(out)[: len(s)]
 
 
-def _join_gaps(curves, owner):
-    """Per vehicle the largest position, tangent and curvature gaps between
-    consecutive segments."""
+@jax.jit
+def _end_states(curves):
+    """Position, first derivative and curvature at both ends of every segment."""
     from .. import curvature, evaluate
 
     t = jnp.asarray([0.0, 1.0], curves.dtype)
+    return evaluate(curves, t), evaluate(curves, t, derivative=1), curvature(curves, t)
+
+
+def _join_gaps(curves, owner):
+    """Per vehicle the largest position, tangent and curvature gaps between
+    consecutive segments."""
     n = len(owner)
-    p = np.asarray(evaluate(curves, t))[:n]
-    d = np.asarray(evaluate(curves, t, derivative=1))[:n]
+    p, d, k = (np.asarray(x)[:n] for x in _end_states(curves))
     u = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    k = np.asarray(curvature(curves, t))[:n]
     out = []
     for i in range(int(owner.max()) + 1):
         sel = np.flatnonzero(owner == i)

@@ -338,11 +338,11 @@ def _result_from_arrays(
 
     curves_b, segm_b, cert_b = arrays
     n = len(names)
-    take = lambda x: np.asarray(x[b])  # noqa: E731
+    take = lambda x: np.asarray(x)[b]  # noqa: E731
     cert = jax.tree_util.tree_map(take, cert_b)
-    cp = np.asarray(curves_b.control_points[b][:n])
-    pre = np.asarray(curves_b.preimage[b][:n])
-    segm = np.asarray(segm_b[b][:n])
+    cp = np.asarray(curves_b.control_points)[b][:n]
+    pre = np.asarray(curves_b.preimage)[b][:n]
+    segm = np.asarray(segm_b)[b][:n]
     curves = PHQuintic(cp, pre)
     energy_seg = np.asarray(
         bending_energy(PHQuintic(jnp.asarray(cp), jnp.asarray(pre)))
@@ -1049,7 +1049,11 @@ def plan_swarms(
     from ._independence import plan_independent
 
     out = plan_independent(prob, method, config, k_max, progress)
-    arrays = (out["curves"], out["segment_mask"], out["certificate"])
+    # on the host once: per-swarm indexing of device arrays would dispatch a
+    # small program per field and shape
+    arrays = jax.tree_util.tree_map(
+        np.asarray, (out["curves"], out["segment_mask"], out["certificate"])
+    )
     eq_flags = np.asarray(prob.equal_length)
     tol = float(config.length_tolerance)
     return [

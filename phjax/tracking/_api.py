@@ -161,23 +161,31 @@ def _curvature_np(cp):
     return k(d0, dd0), k(d1, dd1)
 
 
-def _certify(pieces, starts, mask):
-    """Exact max |κ| per UAV, bending energy, length, max curvature jump at joints."""
+@jax.jit
+def _piece_measures(starts, pieces):
+    """Control points, mean speed (the length), exact max |κ| and bending
+    energy of every flown piece: one compiled program per run shape."""
     from ..geometry import PHQuintic, bending_energy, max_curvature
     from ..geometry._curve import control_points_from_preimage
 
-    cp = np.asarray(control_points_from_preimage(jnp.asarray(starts), jnp.asarray(
-        pieces)))
+    cp = control_points_from_preimage(starts, pieces)
+    flat_pre = pieces.reshape(-1, 3, 2)
+    curve = PHQuintic(cp.reshape(-1, 6, 2), flat_pre)
+    length = jnp.mean(_speed(flat_pre), -1)
+    return cp, length, max_curvature(curve), bending_energy(curve)
+
+
+def _certify(pieces, starts, mask):
+    """Exact max |κ| per UAV, bending energy, length, max curvature jump at joints."""
+    cp, L, kmax_flat, energy_flat = map(
+        np.asarray, _piece_measures(jnp.asarray(starts), jnp.asarray(pieces))
+    )
     R, T, N = mask.shape[:3]
-    flat_pre = jnp.asarray(pieces).reshape(-1, 3, 2)
-    flat_cp = jnp.asarray(cp).reshape(-1, 6, 2)
     m = np.asarray(mask).reshape(-1)
-    curve = PHQuintic(flat_cp, flat_pre)
-    L = np.asarray(jnp.mean(jnp.asarray(_speed(flat_pre)), -1))
     ok = m & (L > 1e-9)
     S = mask.shape[3]
-    kmax = np.where(ok, np.asarray(max_curvature(curve)), 0.0).reshape(R, T, N, S)
-    energy = np.where(ok, np.nan_to_num(np.asarray(bending_energy(curve))), 0.0)
+    kmax = np.where(ok, kmax_flat, 0.0).reshape(R, T, N, S)
+    energy = np.where(ok, np.nan_to_num(energy_flat), 0.0)
     energy = energy.reshape(R, T, N, S)
     ok = ok.reshape(R, T, N, S)
     # joints between consecutive flown pieces of a UAV (time-major order)
