@@ -4,8 +4,9 @@ the call as a user makes it (host validation, the jitted solve + certificate,
 escalation to the full solve when the quick pass does not certify, result
 building), on the Table 6.1 case with random perturbations of the current pose;
 and the throughput of many simultaneous pop-ups through
-:func:`phjax.avoidance.replan_avoidance_batch` (one vmapped jitted call for the
-quick pass, one more for the cases it did not certify). Prints one JSON line.
+:func:`phjax.avoidance.replan_avoidance_batch` (the quick pass, then the full
+solve for the cases it did not certify, each in chunks of ``BATCH_CHUNK`` cases
+through one vmapped jitted program). Prints one JSON line.
 
     python experiments/bench_avoidance.py [--quick] [--reps N] [--batch N]
 """

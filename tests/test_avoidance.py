@@ -494,9 +494,11 @@ def test_equal_length_outside_speed_range_reports_spread(equal_length_flights):
         simulate_flight(sc, initial="hermite", speed_range=(1.2, 1.5))
 
 
-def test_batch_matches_single_replans():
-    from phjax.avoidance import replan_avoidance_batch
+def test_batch_matches_single_replans(monkeypatch):
+    from phjax.avoidance import _replan, replan_avoidance_batch
 
+    # three cases in chunks of two: two calls of one program, the last padded
+    monkeypatch.setattr(_replan, "BATCH_CHUNK", 2)
     rng = np.random.default_rng(3)
     states = [
         FlightState(
