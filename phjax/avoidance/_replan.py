@@ -601,7 +601,7 @@ def _run_chunked(stacked, cfg, method, n):
 
 def _scatter(a, b, idx):
     a = np.array(a)
-    a[idx] = np.asarray(b)[: idx.size]
+    a[idx] = np.asarray(b)  # b holds exactly the idx cases (_run_chunked trims)
     return a
 
 
