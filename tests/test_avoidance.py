@@ -528,6 +528,62 @@ def test_batch_matches_single_replans(monkeypatch):
         )
 
 
+def test_batch_escalates_exactly_the_uncertified_cases(monkeypatch):
+    """The batch's second pass: the cases whose first pass did not certify (and
+    only those) are gathered, re-solved in chunks and scattered back, flagged
+    ``escalated``, with the iterations of both passes. Two passes of the
+    curvature kernel stand in for the gradient's quick pass and full solve (the
+    program of the test above: no other compile); the first pass of case 1 is
+    marked certified (its margins made positive), cases 0 and 2 failed."""
+    from phjax.avoidance import _replan, replan_avoidance_batch
+
+    monkeypatch.setattr(_replan, "BATCH_CHUNK", 2)
+    full = _replan.pass_configs(_replan.GradientConfig(), "curvature")
+    monkeypatch.setattr(_replan, "pass_configs", lambda cfg, method: full * 2)
+    kernel, calls = _replan._replan_batch_jit, []
+
+    def first_pass_certifies_case_1(cases, cfg, method):
+        out = kernel(cases, cfg, method)
+        calls.append(int(cases.start.shape[0]))
+        if len(calls) <= 2:  # the first pass: chunks (0, 1) and (2, padding)
+            m = np.array(out["margins"])
+            m[0, 0] = -1.0  # case 0, then case 2
+            if len(calls) == 1:
+                m[1] = np.abs(m[1])
+            out = dict(out, margins=m)
+        return out
+
+    monkeypatch.setattr(_replan, "_replan_batch_jit", first_pass_certifies_case_1)
+    rng = np.random.default_rng(4)
+    states = [
+        FlightState(
+            np.array([14.0, 6.0]) + rng.uniform(-1, 1, 2),
+            np.array([np.cos(1.0), np.sin(1.0)]),
+            np.zeros(1),
+        )
+        for _ in range(3)
+    ]
+    b = replan_avoidance_batch(states, GOAL, [BOX], LIMITS, method="curvature")
+    assert calls == [2, 2, 2]  # two chunks, then cases 0 and 2 as one chunk
+    np.testing.assert_array_equal(b.escalated, [True, False, True])
+    monkeypatch.undo()
+    for i, s in enumerate(states):
+        one = replan_avoidance(s, GOAL, [BOX], LIMITS, method="curvature")
+        r = b.result(i)
+        assert one.iterations > 0 and r.escalated == (i != 1)
+        np.testing.assert_allclose(r.length, one.length, rtol=1e-10)
+        margins = np.array(list(one.margins.values()))
+        if i == 1:  # its (doctored) first pass kept
+            assert r.feasible and r.reason == "" and r.iterations == one.iterations
+            margins = np.abs(margins)
+        else:  # the second pass: the single replan's result, both passes' steps
+            assert not one.feasible  # the baseline cannot clear this box
+            assert r.feasible == one.feasible and r.reason == one.reason
+            assert r.iterations == 2 * one.iterations
+        np.testing.assert_allclose(list(r.margins.values()), margins, rtol=1e-9,
+                                   atol=1e-9)
+
+
 def test_float64_recheck_of_single_precision_results(gradient_result):
     # the host re-check that guards float32 'feasible' results: the certified
     # float64 path passes it; a larger obstacle or a kinked start fails it
