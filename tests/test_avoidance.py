@@ -494,13 +494,10 @@ def test_equal_length_outside_speed_range_reports_spread(equal_length_flights):
         simulate_flight(sc, initial="hermite", speed_range=(1.2, 1.5))
 
 
-def test_batch_matches_single_replans(monkeypatch):
-    from phjax.avoidance import _replan, replan_avoidance_batch
-
-    # three cases in chunks of two: two calls of one program, the last padded
-    monkeypatch.setattr(_replan, "BATCH_CHUNK", 2)
-    rng = np.random.default_rng(3)
-    states = [
+def _states_near_start(seed):
+    """Three current states within a metre of (14, 6), heading 57°, straight."""
+    rng = np.random.default_rng(seed)
+    return [
         FlightState(
             np.array([14.0, 6.0]) + rng.uniform(-1, 1, 2),
             np.array([np.cos(1.0), np.sin(1.0)]),
@@ -508,6 +505,14 @@ def test_batch_matches_single_replans(monkeypatch):
         )
         for _ in range(3)
     ]
+
+
+def test_batch_matches_single_replans(monkeypatch):
+    from phjax.avoidance import _replan, replan_avoidance_batch
+
+    # three cases in chunks of two: two calls of one program, the last padded
+    monkeypatch.setattr(_replan, "BATCH_CHUNK", 2)
+    states = _states_near_start(3)
     b = replan_avoidance_batch(states, GOAL, [BOX], LIMITS, method="curvature")
     assert len(b) == 3 and b.margins.shape == (3, 7)
     for i, s in enumerate(states):
@@ -554,15 +559,7 @@ def test_batch_escalates_exactly_the_uncertified_cases(monkeypatch):
         return out
 
     monkeypatch.setattr(_replan, "_replan_batch_jit", first_pass_certifies_case_1)
-    rng = np.random.default_rng(4)
-    states = [
-        FlightState(
-            np.array([14.0, 6.0]) + rng.uniform(-1, 1, 2),
-            np.array([np.cos(1.0), np.sin(1.0)]),
-            np.zeros(1),
-        )
-        for _ in range(3)
-    ]
+    states = _states_near_start(4)
     b = replan_avoidance_batch(states, GOAL, [BOX], LIMITS, method="curvature")
     assert calls == [2, 2, 2]  # two chunks, then cases 0 and 2 as one chunk
     np.testing.assert_array_equal(b.escalated, [True, False, True])
