@@ -200,7 +200,9 @@ class PlanResult:
         timing: ``{"compile": s, "solve": s}``.
         certificate: the raw :class:`Certificate` (NumPy leaves).
         level, level_label: the escalation level whose plan this is (0,
-            ``"default"``: the first try).
+            ``"default"``: the first try); past the ladder's levels, the
+            candidates kept instead: :data:`PLANAR_LABEL` (a 3D swarm at one
+            altitude planned in its plane), :data:`BASELINE_LABEL`.
     """
 
     scenario: str
@@ -846,8 +848,9 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
     limit = config.time_limit
     if method != "gradient":
         return dict(out, level=level, levels=[levels[0][0]])
+    out, lifted = _with_planar(out, prob, config, k_max, progress)
     if limit is None:
-        out = dict(out, level=level, levels=[levels[0][0]])
+        out = dict(out, **_level_labels(level, [levels[0][0]], lifted))
         return _with_baseline(out, prob, config, progress)
     for i, (label, cfg_i, k_i) in enumerate(levels[1:], start=1):
         feas = np.asarray(out["certificate"].feasible)
@@ -904,12 +907,70 @@ def _plan_escalating(prob, method, config: PlanConfig, k_max: int, progress=None
         out["iterations"] += new["iterations"]
         for key in out["timing"]:
             out["timing"][key] += new["timing"][key]
-    out = dict(out, level=level, levels=[lv[0] for lv in levels])
+    out = dict(out, **_level_labels(level, [lv[0] for lv in levels], lifted))
     return _with_baseline(out, prob, config, progress)
+
+
+def _level_labels(level, labels, lifted) -> dict:
+    """``level`` and ``levels`` with the swarms whose kept plan is still the
+    planar lift of level 0 labelled :data:`PLANAR_LABEL`."""
+    keep = lifted & (level == 0)
+    if not keep.any():
+        return dict(level=level, levels=labels)
+    level = np.where(keep, len(labels), level).astype(np.int32)
+    return dict(level=level, levels=[*labels, PLANAR_LABEL])
 
 
 #: ``levels`` label of a swarm whose kept plan is the thesis construction.
 BASELINE_LABEL = "thesis construction (certified, lower objective)"
+
+#: ``levels`` label of a 3D swarm whose kept plan was planned in its plane.
+PLANAR_LABEL = "planned in its horizontal plane (certified, lower objective)"
+
+
+def _with_planar(out: dict, prob, config: PlanConfig, k_max: int, progress=None):
+    """3D swarms at one altitude (:mod:`._planar`): also plan them as planar
+    swarms (one level-0 solve of the planar solver), lift the plans exactly
+    and keep a lift where the 3D certificate passes it and its solver
+    objective is lower, or the 3D plan is not certified. Returns ``(out,
+    lifted)`` with ``lifted`` ``(N,)`` bool, the swarms whose plan is the lift."""
+    from ._planar import coplanar_rows, lift_curves, planar_problem
+
+    nb = prob.start.shape[0]
+    lifted = np.zeros(nb, bool)
+    rows, z0 = coplanar_rows(prob)
+    if rows.size == 0:
+        return out, lifted
+    say = progress or (lambda msg: None)
+    say(f"  planar candidate for {rows.size} swarm(s) at one altitude")
+    # padded back to the batch size (repeating a swarm): the certificate's
+    # compiled program is the 3D solve's
+    size = nb if nb <= 8 else min(nb, bucket_capacity(rows.size))
+    idx = np.concatenate([rows, np.full(size - rows.size, rows[0])])
+    zz = np.concatenate([z0, np.full(size - rows.size, z0[0])])
+    flat = _plan_arrays(planar_problem(prob, idx, zz), "gradient", config, k_max,
+                        progress=progress)
+    cp, pre = lift_curves(flat["curves"].control_points, flat["curves"].preimage, zz)
+    sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[idx]), prob)
+    segm = np.asarray(flat["segment_mask"])
+    cert, dt, run = _certify_batch(
+        cp, pre, segm, sub, _certificate_config(config, prob.start.dtype)
+    )
+    from .. import PHQuintic
+
+    n = rows.size
+    new = dict(
+        curves=PHQuintic(cp[:n], pre[:n]),
+        segment_mask=segm[:n],
+        certificate=jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], cert),
+    )
+    out, better = _kept_candidate(out, new, rows, prob, config)
+    lifted[rows[better]] = True
+    for key in out["timing"]:
+        out["timing"][key] += flat["timing"][key]
+    out["timing"]["compile"] += dt
+    out["timing"]["solve"] += run
+    return out, lifted
 
 
 def _swarm_costs(out: dict, prob, rows, config: PlanConfig) -> np.ndarray:
@@ -930,6 +991,26 @@ def _swarm_costs(out: dict, prob, rows, config: PlanConfig) -> np.ndarray:
     return np.sum(np.where(mask, cost, 0.0), -1)
 
 
+def _kept_candidate(out: dict, new: dict, rows, prob, config: PlanConfig):
+    """Swarms ``rows`` of ``out`` take the candidate plans ``new`` (one per
+    row) where the candidate is certified and its solver objective is lower,
+    or the plan in ``out`` is not certified. Returns ``(out, better)``."""
+    k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
+    out, new = _padded_segments(out, k), _padded_segments(new, k)
+    c_old = _swarm_costs(_take_rows(out, rows), prob, rows, config)
+    c_new = _swarm_costs(new, prob, rows, config)
+    f_old = np.asarray(out["certificate"].feasible)[rows]
+    f_new = np.asarray(new["certificate"].feasible)
+    better = f_new & (~f_old | (c_new < c_old * (1 - 1e-9)))
+    for f in ("control_points", "preimage"):
+        getattr(out["curves"], f)[rows[better]] = getattr(new["curves"], f)[better]
+    out["segment_mask"][rows[better]] = new["segment_mask"][better]
+    for f in (fl.name for fl in dataclasses.fields(Certificate)):
+        getattr(out["certificate"], f)[rows[better]] = getattr(
+            new["certificate"], f)[better]
+    return out, better
+
+
 def _with_baseline(out: dict, prob, config: PlanConfig, progress=None) -> dict:
     """Equal-arrival swarms of a gradient plan: also build the thesis' own
     construction (:mod:`._thesis`, one PH quintic per vehicle, lengths matched
@@ -948,19 +1029,7 @@ def _with_baseline(out: dict, prob, config: PlanConfig, progress=None) -> dict:
     say = progress or (lambda msg: None)
     say(f"  thesis construction as a candidate for {rows.size} equal-arrival swarm(s)")
     new = _take_rows(_plan_arrays(prob, "thesis", config, 1, progress=progress), rows)
-    k = max(out["segment_mask"].shape[-1], new["segment_mask"].shape[-1])
-    out, new = _padded_segments(out, k), _padded_segments(new, k)
-    c_old = _swarm_costs(_take_rows(out, rows), prob, rows, config)
-    c_new = _swarm_costs(new, prob, rows, config)
-    f_old = np.asarray(out["certificate"].feasible)[rows]
-    f_new = np.asarray(new["certificate"].feasible)
-    better = f_new & (~f_old | (c_new < c_old * (1 - 1e-9)))
-    for f in ("control_points", "preimage"):
-        getattr(out["curves"], f)[rows[better]] = getattr(new["curves"], f)[better]
-    out["segment_mask"][rows[better]] = new["segment_mask"][better]
-    for f in (fl.name for fl in dataclasses.fields(Certificate)):
-        getattr(out["certificate"], f)[rows[better]] = getattr(
-            new["certificate"], f)[better]
+    out, better = _kept_candidate(out, new, rows, prob, config)
     if better.any():
         level = np.array(out["level"])
         level[rows[better]] = len(out["levels"])
