@@ -634,3 +634,82 @@ def test_3d_figure_draws_each_box_band_where_the_path_crosses_it(tmp_path):
     assert (y0, y1) == (7.0, 13.0)
     save_figures(sc, res, str(tmp_path))
     assert (tmp_path / "paths.png").stat().st_size > 10_000
+
+
+def _dense_check_3d(r, start, goal, box, limits, n=4001):
+    """Independent NumPy check of a 3D replan from its control points: ends and
+    tangents, the start's curvature vector and the G² joins, |κ|, the torsion
+    where the vehicle banks (|τ| min(1, |κ|/κmax)), the climb angle and the
+    3D clearance from the box."""
+    cp = np.asarray(r.curves.control_points)[np.asarray(r.segment_mask)]
+    t = np.linspace(0.0, 1.0, n)
+    lo, hi = np.asarray(box.min), np.asarray(box.max)
+    kvec_ends = []
+    for c in cp:
+        p, d1, d2, d3 = (bezier_derivs(c, t, k) for k in range(4))
+        cr = np.cross(d1, d2)
+        sp, crn = np.linalg.norm(d1, axis=1), np.linalg.norm(cr, axis=1)
+        kappa = crn / sp**3
+        tau = np.einsum("ij,ij->i", cr, d3) / crn**2
+        kvec = np.cross(cr, d1) / sp[:, None] ** 4  # κ N = (r' x r'') x r' / |r'|^4
+        kvec_ends.append((kvec[0], kvec[-1]))
+        assert kappa.max() <= limits.max_curvature * (1 + 1e-9)
+        banked = np.abs(tau) * np.minimum(1.0, kappa / limits.max_curvature)
+        assert banked.max() <= limits.max_torsion * (1 + 1e-9)
+        climb = np.degrees(np.arcsin(np.abs(d1[:, 2]) / sp))
+        assert climb.max() <= limits.max_climb_deg + 1e-7
+        gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+        assert np.linalg.norm(gap, axis=1).min() >= limits.safety_radius - 1e-9
+    np.testing.assert_allclose(kvec_ends[0][0], start.curvature, atol=1e-6)
+    for (_, k_end), (k_start, _) in zip(kvec_ends[:-1], kvec_ends[1:], strict=False):
+        np.testing.assert_allclose(k_end, k_start, atol=1e-6 * limits.max_curvature)
+    np.testing.assert_allclose(cp[0][0], start.position, atol=1e-9)
+    np.testing.assert_allclose(cp[-1][-1], goal.position, atol=1e-9)
+    u0 = bezier_derivs(cp[0], t[:1], 1)[0]
+    u1 = bezier_derivs(cp[-1], t[-1:], 1)[0]
+    np.testing.assert_allclose(u0 / np.linalg.norm(u0), start.direction, atol=1e-9)
+    np.testing.assert_allclose(u1 / np.linalg.norm(u1), goal.direction, atol=1e-9)
+    return cp
+
+
+@pytest.mark.xdist_group("avoidance-3d")  # its own compile: either worker
+def test_3d_replans_keep_climb_torsion_and_clearance():
+    # (a) a level leg with a cube dead ahead; (b) a climbing leg (goal 8 m
+    # higher) under a 15° climb limit, the cube on the climb line, from a
+    # vehicle already turning (curvature vector 0.05 1/m towards +x); both
+    # certified and checked densely; the certificate's banked torsion is
+    # the same measure on the same samples
+    from phjax.avoidance._kernels import banked_torsion
+
+    cases = [
+        (
+            FlightState.from_pose(Pose.from_heading((0.0, 0.0, 10.0), 90.0)),
+            Pose.from_heading((0.0, 40.0, 10.0), 90.0),
+            Obstacle("box", min=(-3.0, 17.0, 7.0), max=(3.0, 23.0, 13.0)),
+            AvoidanceLimits(max_curvature=1 / 3, safety_radius=1.0, max_torsion=1.0),
+        ),
+        (
+            FlightState.from_pose(
+                Pose.from_heading((0.0, 0.0, 10.0), 90.0), [0.05, 0.0, 0.0]
+            ),
+            Pose.from_heading((0.0, 40.0, 18.0), 90.0),
+            Obstacle("box", min=(-3.0, 17.0, 11.0), max=(3.0, 23.0, 17.0)),
+            AvoidanceLimits(
+                max_curvature=0.25, safety_radius=1.0, max_torsion=0.5,
+                max_climb_deg=15.0,
+            ),
+        ),
+    ]
+    for state, goal, box, lim in cases:
+        r = replan_avoidance(state, goal, [box], lim)
+        assert r.feasible, r.reason
+        cp = _dense_check_3d(r, state, goal, box, lim)
+        chord = np.linalg.norm(np.asarray(goal.position) - state.position)
+        assert chord < r.length <= 1.15 * chord
+        t = jnp.linspace(0.0, 1.0, 2001)
+        mine = np.asarray(banked_torsion(r.curves, lim.max_curvature, t))
+        mine = mine[np.asarray(r.segment_mask)]
+        assert lim.max_torsion - mine.max() == pytest.approx(
+            r.margins["torsion"], abs=1e-3 * lim.max_torsion
+        )
+        assert cp.shape[0] >= 2  # the inserted pose splits the leg

@@ -112,6 +112,7 @@ def result_dict(scenario, res, method) -> dict:
     from .. import bending_energy, classify_shape, max_curvature, max_torsion
     from ..geometry import SHAPE_NAMES
     from ..planning._costs import joint_curvature_jumps
+    from ._kernels import banked_torsion
 
     vehicles = []
     retimed = {r["vehicle"] for r in getattr(res, "retimings", ())}
@@ -124,6 +125,11 @@ def result_dict(scenario, res, method) -> dict:
         cp = np.asarray(path.control_points)
         kmax = float(np.max(np.asarray(max_curvature(path))))
         tmax = float(np.max(np.asarray(max_torsion(path)))) if path.dim == 3 else 0.0
+        banked = 0.0
+        if path.dim == 3:  # the measure the replans certify (exact max beside it)
+            kb = scenario.vehicles[i].max_curvature
+            t = np.linspace(0.0, 1.0, 2000, dtype=cp.dtype)
+            banked = float(np.max(np.asarray(banked_torsion(path, kb, t))))
         jump = joint_curvature_jumps(
             type(path)(path.control_points[None], path.preimage[None]),
             np.ones((1, cp.shape[0]), bool),
@@ -141,6 +147,7 @@ def result_dict(scenario, res, method) -> dict:
                 "bending_energy": _num(np.sum(np.asarray(bending_energy(path)))),
                 "max_curvature": _num(kmax),
                 "max_torsion": _num(tmax),
+                "max_banked_torsion": _num(banked),
                 "min_clearance": _num(clr),
                 "shape": shape,
                 "curvature_jump": _num(
@@ -247,10 +254,16 @@ def run_avoid(args) -> int:
     for v in d["vehicles"]:
         c = v["min_clearance"]
         clr = f"{c:.4f} m" if isinstance(c, (int, float)) else "none (no obstacle)"
+        tors = ""
+        if d["dimension"] == 3:  # the certified measure first, the exact max beside
+            tors = (
+                f"banked |tau| {v['max_banked_torsion']:.4f} "
+                f"(max|tau| {v['max_torsion']:.4f}), "
+            )
         print(
             f"  {v['name']}: length {v['length']:.4f} m, energy "
             f"{v['bending_energy']:.4f}, max|kappa| {v['max_curvature']:.4f}, "
-            f"clearance {clr}"
+            f"{tors}clearance {clr}"
         )
     for e in d["events"]:
         c = e.get("clearance")

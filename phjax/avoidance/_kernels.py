@@ -298,6 +298,19 @@ MARGIN_NAMES = (
 )
 
 
+def banked_torsion(curves, max_curvature, t):
+    """Torsion where the vehicle banks, ``|τ| min(1, |κ|/κmax)``, at parameters
+    ``t`` ``(T,)`` of each curve: shape ``curves.batch_shape + (T,)``.
+
+    The 3D replan's torsion measure: the exact ``max |τ|`` is undefined at
+    inflections and unbounded near them (nearly straight pieces, where the
+    bank angle is ~0 and the osculating plane's turning is not flown); the
+    weight ``|κ|/κmax`` is the fraction of the largest bank.
+    """
+    _, kap, tau, _ = sampled_geometry(curves, t)
+    return jnp.abs(tau) * jnp.minimum(1.0, kap / max_curvature)
+
+
 def certify_chain(curves, seg_mask, case, num_samples=2000):
     """Certify one replanned chain: the planner's exact certificate
     (:func:`phjax.planning.certify`: exact curvature maximum, Lipschitz
@@ -329,11 +342,7 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
         u = safe_normalize(evaluate(curves, t, derivative=1))
         climb = jnp.max(jnp.where(seg_mask[:, None], jnp.abs(u[..., 2]), 0.0))
         climb_margin = case.sin_climb - climb
-        # torsion where the vehicle banks: |τ| min(1, |κ|/κmax) on dense samples
-        # (torsion is undefined at inflections and unbounded near them, where
-        # the bank angle is ~0; the planner's exact max |τ| is kept there)
-        _, kap, tau, _ = sampled_geometry(curves, t)
-        wt = jnp.abs(tau) * jnp.minimum(1.0, kap / case.max_curvature)
+        wt = banked_torsion(curves, case.max_curvature, t)
         wt = jnp.max(jnp.where(seg_mask[:, None], wt, 0.0))
         torsion_margin = case.max_torsion - wt
     else:
