@@ -259,3 +259,45 @@ def test_cli_mission_end_to_end(tmp_path):
     assert {e["kind"] for e in rep["events"]} >= {"planned", "detected",
                                                   "tracking-started", "resumed",
                                                   "arrived"}
+
+
+@pytest.mark.xdist_group("avoidance")  # the Table 6.1 replan and flight programs
+def test_resumed_leg_sees_a_popup_whose_estimate_was_too_small():
+    """A located pop-up's estimate from a partial view (a corner of the box)
+    is smaller than the obstacle: the resumed leg is planned around that
+    estimate and would pass through the obstacle; flown with the cameras on,
+    its own views grow the description and the replan clears the true box
+    (dense NumPy check of the flown chain)."""
+    from helpers import bezier_derivs
+
+    from phjax.mission._config import MissionConfig
+    from phjax.mission._run import _resume
+
+    sc = P.builtin_scenario("avoid-table-6-1")  # UAV1 (14, 6) -> (17, 40), 60 deg
+    box_lo, box_hi = np.array([10.0, 17.0]), np.array([20.0, 27.0])
+    u = np.array([math.cos(math.radians(60.0)), math.sin(math.radians(60.0))])
+    p1 = np.array([14.0, 6.0])
+    lead = P.select_min_energy(P.planar_hermite(
+        jnp.asarray(p1 - 2.0 * u), jnp.asarray(2.0 * u), jnp.asarray(p1),
+        jnp.asarray(2.0 * u)))  # straight flight into the start pose
+    seen = [{"kind": "detected", "time_s": 0.5, "obstacle": 0,
+             "lo": [10.0, 17.0], "hi": [13.0, 20.0]}]
+
+    def clearance(cps):
+        t = np.linspace(0.0, 1.0, 4001)
+        pts = np.concatenate([bezier_derivs(np.asarray(c), t, 0) for c in cps])
+        gap = np.maximum(np.maximum(box_lo - pts, pts - box_hi), 0.0)
+        return float(np.linalg.norm(gap, axis=1).min())
+
+    res, flight, legs = _resume(sc, MissionConfig(altitudes=(40.0,)), seen, [0],
+                                [lead], 1.0, 0)
+    assert res[0].feasible, res[0].reason
+    planned = np.asarray(res[0].curves.control_points)[res[0].segment_mask]
+    assert clearance(planned) < 1.0  # around the estimate only: too close
+    assert flight is not None and flight.feasible
+    kinds = [(e["kind"], e.get("obstacle")) for e in flight.events]
+    assert ("detected", 0) in kinds and ("replanned", 0) in kinds
+    flown = np.asarray(flight.flown[0].control_points)
+    assert clearance(flown) >= 1.0 - 1e-9  # Rs = 1 m from the true box
+    np.testing.assert_allclose(flown[-1][-1], [17.0, 40.0], atol=1e-9)
+    assert len(legs) == 1 and len(legs[0]) == flown.shape[0]

@@ -14,8 +14,10 @@ Stages (each reuses the public machinery of its chapter):
    are (position, heading and curvature: G²) and chase it cooperatively for
    ``tracking.duration_s``, at their constant altitudes;
 4. **resume**: each tracker replans from its final pose (G²) to its goal around
-   every known and located obstacle (:func:`phjax.replan_avoidance`); pop-ups
-   still unknown then are met in flight again (stage 2 on the resumed legs);
+   every known and located obstacle (:func:`phjax.replan_avoidance`), then
+   flies the legs with the cameras on through every pop-up (stage 2 on the
+   resumed legs: a located pop-up's estimate grows on closer views, an
+   unknown one is met as on the outbound legs);
 5. **certify** the whole flown paths independently of the stages' own checks
    (:mod:`._certify`).
 
@@ -437,8 +439,11 @@ def _resume_length_weight(start, goal, max_curvature):
 
 def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     """Replan each tracker from its final pose to its goal (G²), shortest
-    first (:func:`_resume_length_weight`); fly the legs through the pop-ups nobody
-    has located yet."""
+    first (:func:`_resume_length_weight`), around the known obstacles and the
+    located pop-ups' last estimated boxes; then fly the legs with the cameras
+    on through every pop-up (stage 2): an estimate from a partial or distant
+    view can be smaller than the obstacle, and the resumed leg's own closer
+    views grow it and trigger a replan, as on the outbound legs."""
     from ..avoidance import (
         AvoidanceLimits,
         FlightState,
@@ -470,10 +475,10 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
                                             lim.max_curvature))))
     legs = [_segments(r.curves, r.segment_mask) for r in res]
     popups = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
-    left = [k for k in range(len(popups)) if k not in located]
-    if not left:
+    if not popups:
         return res, None, legs
-    # the resumed legs meet the pop-ups still unknown: stage 2 on them
+    # stage 2 on the resumed legs: the located estimates stay in the map as
+    # boxes, and every pop-up is perceived afresh
     d = scenario.to_dict()
     d["name"] = f"{scenario.name}-resume"
     d["vehicles"] = [dict(d["vehicles"][i]) for i in trackers]
@@ -484,7 +489,7 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
         {"kind": "box", "min": list(b.min), "max": list(b.max)} for b in boxes]
     raw = scenario.sections["popups"]
     d["popups"] = [dict(raw[k], appears_at_s=max(0.0, float(
-        raw[k].get("appears_at_s", 0.0)) - t_res)) for k in left]
+        raw[k].get("appears_at_s", 0.0)) - t_res)) for k in range(len(popups))]
     d.pop("mission", None)
     sub = Scenario.from_dict(d, source=scenario.name)
     curves = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[r.curves for r in res])
