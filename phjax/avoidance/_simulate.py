@@ -377,11 +377,12 @@ def simulate_flight(
     config=None,
     seed: int = 0,
     max_events: int = 12,
-    obstacle_capacity: int = 4,
+    obstacle_capacity: int | None = None,
     others_samples: int = 32,
     altitudes=None,
     speed_range=(0.8, 1.25),
     arrival_tolerance_s: float = 1e-3,
+    descriptions=None,
 ) -> FlightResult:
     """Fly a scenario with pop-up obstacles, detecting and replanning (module doc).
 
@@ -395,7 +396,10 @@ def simulate_flight(
         config: :class:`GradientConfig` for the replans.
         seed: seed of the measurement noise.
         max_events: most detection instants handled (a guard).
-        obstacle_capacity: static obstacle capacity of the replans.
+        obstacle_capacity: static obstacle capacity of the replans; it must
+            hold every known obstacle and every pop-up's description (default:
+            that count rounded up to a bucket, at least 4), so a replan never
+            leaves an obstacle out.
         others_samples: time samples of the other vehicles' paths (separation).
         altitudes: optional ``(n,)`` constant flight altitudes of a planar
             scenario's vehicles [m]: two vehicles whose altitudes differ by at
@@ -406,6 +410,10 @@ def simulate_flight(
             never re-times (the spread is reported).
         arrival_tolerance_s: arrival times agreeing within this count as
             simultaneous [s].
+        descriptions: optional ``{popup index: (lo (dim,), hi (dim,))}``, the
+            pop-ups already located before this flight (an earlier flight's
+            last estimated boxes): each is known from the start, and a view
+            of points outside it grows it (a new detection) as in flight.
 
     Returns:
         :class:`FlightResult`.
@@ -416,6 +424,17 @@ def simulate_flight(
 
     dim = scenario.dimension
     popups = parse_popups(scenario.sections.get("popups"), dim, source=scenario.name)
+    need = len(scenario.obstacles) + len(popups)
+    if obstacle_capacity is None:
+        from ..planning._compile import bucket_capacity
+
+        obstacle_capacity = max(4, bucket_capacity(need))
+    elif obstacle_capacity < need:
+        raise ValueError(
+            f"`obstacle_capacity` must hold the {len(scenario.obstacles)} known "
+            f"obstacles and the {len(popups)} pop-ups' descriptions ({need}), "
+            f"got {obstacle_capacity!r}"
+        )
     cams = parse_cameras(scenario.sections.get("cameras"), source=scenario.name)
     rng = np.random.default_rng(seed)
     if speed_range is not None:
@@ -460,6 +479,19 @@ def simulate_flight(
     sigma_b = cams.pixel_noise / cams.focal_px
     known = [ob for ob in scenario.obstacles]
     described: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for j, box in (descriptions or {}).items():
+        lo, hi = (np.asarray(b, float).reshape(-1) for b in box)
+        if not (isinstance(j, int) and 0 <= j < len(popups)):
+            raise ValueError(
+                f"`descriptions` keys must be pop-up indices in [0, {len(popups)}), "
+                f"got {j!r}"
+            )
+        if lo.shape != (dim,) or hi.shape != (dim,) or not np.all(lo <= hi):
+            raise ValueError(
+                f"`descriptions[{j}]` must be (lo, hi) of {dim} numbers with "
+                f"lo <= hi, got {box!r}"
+            )
+        described[j] = (lo, hi)
     bpts = [_boundary_points(p.obstacle, dim) for p in popups]
     events, replans, joins = [], [], []
     limits = [AvoidanceLimits.from_vehicle(v) for v in veh]
@@ -592,7 +624,7 @@ def simulate_flight(
             if not np.min(clr) < limits[i].safety_radius:
                 continue
             p, u, kap, _, _ = chains[i].state(now)
-            obstacles = (known + boxes)[-obstacle_capacity:]
+            obstacles = known + boxes  # within the capacity (checked above)
             prim = len(obstacles) - len(boxes) + int(np.argmin(clr))
             tt = np.linspace(0.0, max(t_end - now, dt), others_samples)
             near = [m for m in range(n) if m != i and (

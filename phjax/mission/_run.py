@@ -441,9 +441,10 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     """Replan each tracker from its final pose to its goal (G²), shortest
     first (:func:`_resume_length_weight`), around the known obstacles and the
     located pop-ups' last estimated boxes; then fly the legs with the cameras
-    on through every pop-up (stage 2): an estimate from a partial or distant
-    view can be smaller than the obstacle, and the resumed leg's own closer
-    views grow it and trigger a replan, as on the outbound legs."""
+    on through every pop-up (stage 2, the located ones starting from those
+    estimates): an estimate from a partial or distant view can be smaller than
+    the obstacle, and the resumed leg's own closer views grow it and trigger a
+    replan, as on the outbound legs."""
     from ..avoidance import (
         AvoidanceLimits,
         FlightState,
@@ -477,16 +478,14 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     popups = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
     if not popups:
         return res, None, legs
-    # stage 2 on the resumed legs: the located estimates stay in the map as
-    # boxes, and every pop-up is perceived afresh
+    # stage 2 on the resumed legs: the located pop-ups start from their last
+    # estimates, which the legs' own views grow
     d = scenario.to_dict()
     d["name"] = f"{scenario.name}-resume"
     d["vehicles"] = [dict(d["vehicles"][i]) for i in trackers]
     for j, vd in enumerate(d["vehicles"]):
         p, u, _, _ = _end_state(last[j])
         vd["start"] = {"position": p.tolist(), "direction": u.tolist()}
-    d["obstacles"] = [o for o in d["obstacles"]] + [
-        {"kind": "box", "min": list(b.min), "max": list(b.max)} for b in boxes]
     raw = scenario.sections["popups"]
     d["popups"] = [dict(raw[k], appears_at_s=max(0.0, float(
         raw[k].get("appears_at_s", 0.0)) - t_res)) for k in range(len(popups))]
@@ -495,5 +494,5 @@ def _resume(scenario, cfg, kept_events, trackers, last, t_res, seed):
     curves = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[r.curves for r in res])
     mask = np.stack([np.asarray(r.segment_mask) for r in res])
     fl = simulate_flight(sub, method=cfg.avoid_method, initial=(curves, mask),
-                         seed=seed + 1, speed_range=None)
+                         seed=seed + 1, speed_range=None, descriptions=located)
     return res, fl, [_segments(f) for f in fl.flown]
