@@ -713,3 +713,19 @@ def test_3d_replans_keep_climb_torsion_and_clearance():
             r.margins["torsion"], abs=1e-3 * lim.max_torsion
         )
         assert cp.shape[0] >= 2  # the inserted pose splits the leg
+
+
+def test_flight_capacity_and_prior_descriptions_are_checked_before_solving():
+    # every known obstacle and pop-up description must fit the replans'
+    # capacity (none is ever left out); prior descriptions name a pop-up and
+    # hold a box of the scenario's dimension
+    sc = builtin_scenario("avoid-table-6-1")  # 0 known obstacles, 1 pop-up
+    with pytest.raises(ValueError, match=r"hold the 0 known obstacles and the 1 "
+                       r"pop-ups' descriptions \(1\), got 0"):
+        simulate_flight(sc, initial="hermite", obstacle_capacity=0)
+    with pytest.raises(ValueError, match=r"pop-up indices in \[0, 1\), got 3"):
+        simulate_flight(sc, initial="hermite", descriptions={3: ([0, 0], [1, 1])})
+    for bad in (([0, 0, 0], [1, 1, 1]), ([2, 0], [1, 1]), 5):
+        with pytest.raises(ValueError, match=r"`descriptions\[0\]` must be \(lo, hi\) "
+                           "of 2 numbers"):
+            simulate_flight(sc, initial="hermite", descriptions={0: bad})

@@ -435,6 +435,23 @@ def simulate_flight(
             f"obstacles and the {len(popups)} pop-ups' descriptions ({need}), "
             f"got {obstacle_capacity!r}"
         )
+    prior = {}
+    for j, box in (descriptions or {}).items():
+        if not (isinstance(j, int) and 0 <= j < len(popups)):
+            raise ValueError(
+                f"`descriptions` keys must be pop-up indices in [0, {len(popups)}), "
+                f"got {j!r}"
+            )
+        try:
+            lo, hi = (np.asarray(b, float).reshape(-1) for b in box)
+        except (TypeError, ValueError):
+            lo = hi = np.zeros(0)
+        if lo.shape != (dim,) or hi.shape != (dim,) or not np.all(lo <= hi):
+            raise ValueError(
+                f"`descriptions[{j}]` must be (lo, hi) of {dim} numbers with "
+                f"lo <= hi, got {box!r}"
+            )
+        prior[j] = (lo, hi)
     cams = parse_cameras(scenario.sections.get("cameras"), source=scenario.name)
     rng = np.random.default_rng(seed)
     if speed_range is not None:
@@ -479,19 +496,7 @@ def simulate_flight(
     sigma_b = cams.pixel_noise / cams.focal_px
     known = [ob for ob in scenario.obstacles]
     described: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for j, box in (descriptions or {}).items():
-        lo, hi = (np.asarray(b, float).reshape(-1) for b in box)
-        if not (isinstance(j, int) and 0 <= j < len(popups)):
-            raise ValueError(
-                f"`descriptions` keys must be pop-up indices in [0, {len(popups)}), "
-                f"got {j!r}"
-            )
-        if lo.shape != (dim,) or hi.shape != (dim,) or not np.all(lo <= hi):
-            raise ValueError(
-                f"`descriptions[{j}]` must be (lo, hi) of {dim} numbers with "
-                f"lo <= hi, got {box!r}"
-            )
-        described[j] = (lo, hi)
+    described.update(prior)
     bpts = [_boundary_points(p.obstacle, dim) for p in popups]
     events, replans, joins = [], [], []
     limits = [AvoidanceLimits.from_vehicle(v) for v in veh]
