@@ -633,3 +633,31 @@ def test_choice_keeps_separation_and_range_and_the_first_uav_gives_way():
     k, _ = _choose(pb, score, bank([0.0, -5.0, 20.0], [1.0, 3.0, 50.0]), alive,
                    jnp.asarray([2, -1]))
     assert k[0] == 2
+
+
+def test_convergence_time_is_robust_to_a_single_noisy_step():
+    """The convergence time is where the error's trailing-window RMS stays below
+    the threshold for good (a brute-force loop as the oracle): one late noisy
+    step does not move it to the end of the run, a lost track gives inf."""
+    from phjax.tracking._api import convergence_times
+
+    dt, thr, win = 0.5, 1.0, 2.0  # a window of 4 acquisitions
+    t = np.arange(40) * dt
+    settled = 8.0 * np.exp(-t / 2.0) + 0.3
+    spike = settled.copy()
+    spike[35] = 1.6  # one noisy step: the window's RMS stays below 1
+    lost = settled.copy()
+    lost[-6:] = 5.0
+    err = np.stack([settled, spike, lost, np.full(40, 0.2)])
+
+    def oracle(e):
+        rms = [np.sqrt(np.mean(e[max(0, k - 3):k + 1] ** 2)) for k in range(40)]
+        bad = [k for k in range(40) if rms[k] > thr]
+        if not bad:
+            return 0.0
+        return np.inf if bad[-1] == 39 else (bad[-1] + 1) * dt
+
+    got = convergence_times(err, dt, thr, win)
+    np.testing.assert_array_equal(got, [oracle(e) for e in err])
+    assert got[1] == got[0] <= 6.0 and got[2] == np.inf and got[3] == 0.0
+    assert np.flatnonzero(spike > thr)[-1] == 35  # a per-step rule: 18 s

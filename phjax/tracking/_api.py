@@ -211,6 +211,39 @@ def _speed(pre):
 # ---------------------------------------------------------------------- metrics
 
 
+def convergence_times(err, dt: float, threshold: float, window_s: float):
+    """Per run, the time from which the estimation error's RMS over every
+    trailing window of ``window_s`` (fewer steps at the start) stays at or
+    below ``threshold``: ``0`` when it always does, ``inf`` when the last
+    window is above it. A single noisy step above the threshold does not undo
+    a converged track (a per-step rule would report the last outlier).
+
+    Args:
+        err: ``(runs, T)`` position errors at the acquisitions [m].
+        dt: acquisition interval [s].
+
+    Returns:
+        ``(runs,)`` float array [s].
+    """
+    err = np.asarray(err, float)
+    T = err.shape[-1]
+    w = max(1, int(round(window_s / dt)))
+    end = np.arange(1, T + 1)
+    start = np.maximum(0, end - w)
+    c = np.concatenate([np.zeros(err.shape[:-1] + (1,)), np.cumsum(err**2, -1)], -1)
+    rms = np.sqrt((c[..., end] - c[..., start]) / (end - start))
+    out = []
+    for r in rms.reshape(-1, T):
+        bad = np.flatnonzero(r > threshold)
+        if bad.size == 0:
+            out.append(0.0)
+        elif bad[-1] == T - 1:
+            out.append(math.inf)
+        else:
+            out.append((bad[-1] + 1) * dt)
+    return np.asarray(out).reshape(err.shape[:-1])
+
+
 def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
               kmax_exact=None, jumps=None) -> dict:
     """The issue's metric keys from per-step arrays ``(R, T, ...)``.
@@ -229,16 +262,7 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
     settle = times >= cfg.settle_s
     if not settle.any():  # a horizon shorter than settle_s: the second half
         settle = times >= times[T // 2]
-    conv = []
-    for e in err:  # per run: the first time after which the error stays small
-        bad = np.flatnonzero(e > cfg.converge_m)
-        if bad.size == 0:
-            conv.append(0.0)
-        elif bad[-1] == T - 1:
-            conv.append(math.inf)
-        else:
-            conv.append(times[bad[-1] + 1])
-    conv = np.asarray(conv)
+    conv = convergence_times(err, dt, cfg.converge_m, cfg.converge_window_s)
     kmax = np.asarray(problem.max_curvature)
     flown_k = steps["kappa_flown"].max(axis=1) if kmax_exact is None else kmax_exact
     target_speed = float(problem.target.speed)

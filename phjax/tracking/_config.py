@@ -23,7 +23,8 @@
     init_sigma_m = 10.0       # prior position std [m] (the target is cued)
     init_velocity_sigma = 5.0 # prior velocity std [m/s]
     settle_s = 20.0           # RMSE is taken over t >= settle_s
-    converge_m = 1.0          # convergence: error below this for good [m]
+    converge_m = 1.0          # convergence: the error's RMS below this for good [m]
+    converge_window_s = 5.0   # ... over every trailing window of this length [s]
     standoff_m = 30.0         # orbit radius of the "orbit" method [m]
     seed = 0                  # Monte-Carlo seed
     failures = [{ vehicle = "UAV2", time_s = 60.0 }]
@@ -52,7 +53,7 @@ _TARGET_KEYS = ("model", "start", "heading_deg", "speed", "turn_rate_deg",
                 "switch_rate", "waypoints", "loop", "domain")
 _TRACKING_KEYS = ("duration_s", "interval_s", "comm_range_m", "ground_z", "accel_psd",
                   "init_sigma_m", "init_velocity_sigma", "settle_s", "converge_m",
-                  "standoff_m", "seed", "failures")
+                  "converge_window_s", "standoff_m", "seed", "failures")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,6 +70,7 @@ class TrackingConfig:
     init_velocity_sigma: float = 5.0
     settle_s: float = 20.0
     converge_m: float = 1.0
+    converge_window_s: float = 5.0
     standoff_m: float = 30.0
     seed: int = 0
     failures: tuple = ()
@@ -153,7 +155,8 @@ def parse_tracking(scenario: Scenario) -> TrackingConfig:
     ctx.keys("tracking", data, _TRACKING_KEYS)
     kw = {}
     for key in ("duration_s", "interval_s", "comm_range_m", "accel_psd",
-                "init_sigma_m", "init_velocity_sigma", "converge_m", "standoff_m"):
+                "init_sigma_m", "init_velocity_sigma", "converge_m",
+                "converge_window_s", "standoff_m"):
         if key in data:
             kw[key] = ctx.number(f"tracking.{key}", data[key], positive=True)
     if "interval_s" not in kw:
