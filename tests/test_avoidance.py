@@ -533,6 +533,29 @@ def test_batch_matches_single_replans(monkeypatch):
         )
 
 
+def test_gradient_batch_matches_single_replans(monkeypatch, gradient_result):
+    # the default method through the vmapped program (chunks of two: one
+    # compile, the last chunk padded): each case is its single replan
+    from phjax.avoidance import _replan, replan_avoidance_batch
+
+    monkeypatch.setattr(_replan, "BATCH_CHUNK", 2)
+    states = _states_near_start(5)
+    b = replan_avoidance_batch(states, GOAL, [BOX], LIMITS)
+    for i, s in enumerate(states):
+        one = replan_avoidance(s, GOAL, [BOX], LIMITS)
+        r = b.result(i)
+        assert one.feasible and r.feasible, (one.reason, r.reason)
+        assert r.method == "gradient" and r.route == one.route
+        assert r.escalated == one.escalated
+        np.testing.assert_allclose(r.length, one.length, rtol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(r.curves.control_points),
+            np.asarray(one.curves.control_points),
+            atol=1e-7,
+        )
+        dense_check(r, [BOX], LIMITS, start=Pose(s.position, s.direction))
+
+
 def test_batch_escalates_exactly_the_uncertified_cases(monkeypatch):
     """The batch's second pass: the cases whose first pass did not certify (and
     only those) are gathered, re-solved in chunks and scattered back, flagged
