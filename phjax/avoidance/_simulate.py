@@ -495,8 +495,7 @@ def simulate_flight(
     tilt = 0.0 if dim == 2 else math.radians(cams.tilt_deg)
     sigma_b = cams.pixel_noise / cams.focal_px
     known = [ob for ob in scenario.obstacles]
-    described: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    described.update(prior)
+    described: dict[int, tuple[np.ndarray, np.ndarray]] = dict(prior)
     bpts = [_boundary_points(p.obstacle, dim) for p in popups]
     events, replans, joins = [], [], []
     limits = [AvoidanceLimits.from_vehicle(v) for v in veh]

@@ -231,17 +231,10 @@ def convergence_times(err, dt: float, threshold: float, window_s: float):
     end = np.arange(1, T + 1)
     start = np.maximum(0, end - w)
     c = np.concatenate([np.zeros(err.shape[:-1] + (1,)), np.cumsum(err**2, -1)], -1)
-    rms = np.sqrt((c[..., end] - c[..., start]) / (end - start))
-    out = []
-    for r in rms.reshape(-1, T):
-        bad = np.flatnonzero(r > threshold)
-        if bad.size == 0:
-            out.append(0.0)
-        elif bad[-1] == T - 1:
-            out.append(math.inf)
-        else:
-            out.append((bad[-1] + 1) * dt)
-    return np.asarray(out).reshape(err.shape[:-1])
+    above = np.sqrt((c[..., end] - c[..., start]) / (end - start)) > threshold
+    last = T - 1 - np.argmax(above[..., ::-1], axis=-1)  # the last window above
+    return np.where(~above.any(-1), 0.0,
+                    np.where(last == T - 1, math.inf, (last + 1) * dt))
 
 
 def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
