@@ -364,6 +364,77 @@ def test_certification_catches_a_curvature_jump_at_a_joint():
     assert float(one.curvature_jump[0]) == 0.0
 
 
+def test_certificate_rejects_chains_off_their_poses_and_gains_cannot_overflow():
+    """The certificate checks that a chain is a path of the problem: it starts
+    at the start pose, ends at the goal pose and its segments join (an optimiser
+    once drove the log gains to 2e4, where the Hermite construction overflowed to
+    a curve resting at the start: every other check passed). Huge log gains are
+    clipped, so the chain still ends at its goal."""
+    from phjax.planning._chain import LOG_MAGNITUDE_LIMIT, ChainParams, build_chain
+
+    s = Scenario(
+        "one",
+        2,
+        (_vehicle("A", (0.0, 0.0), 0.0, (30.0, 10.0), 0.0, kmax=1.0),),
+        (),
+        ScenarioOptions(max_segments=2),
+    )
+    prob = s.to_problem()
+    chain = jax.jit(build_chain)  # the shapes of the curvature-jump test
+
+    def built(g):
+        p = ChainParams(
+            log_gains=jnp.asarray(g),
+            node_position=jnp.array([[15.0, 8.0]]),
+            node_angles=jnp.array([[0.3]]),
+            node_log_magnitude=jnp.zeros(1),
+            free_angles=jnp.zeros((2, 2)),
+        )
+        c, _ = chain(p, prob.start[0], prob.start_direction[0], prob.goal[0],
+                     prob.goal_direction[0], jnp.asarray(2))
+        return jax.tree_util.tree_map(lambda x: x[None], c)
+
+    mask = jnp.ones((1, 2), bool)
+    curves = built([0.0, 0.0])
+    c = _certify(curves, mask, prob)
+    assert float(c.endpoint_error[0]) < 1e-12  # built to interpolate its poses
+    # a huge gain is clipped: the chain still ends at the goal, with its heading
+    big = built([2e4, 2e4])
+    cp = np.asarray(big.control_points)
+    assert np.all(np.isfinite(cp))
+    np.testing.assert_allclose(cp[0, -1, -1], [30.0, 10.0], atol=1e-6)
+    assert float(_certify(big, mask, prob).endpoint_error[0]) < 1e-6
+    np.testing.assert_allclose(
+        np.linalg.norm(cp[0, 0, 1] - cp[0, 0, 0]),
+        np.exp(LOG_MAGNITUDE_LIMIT) * np.hypot(30.0, 10.0) / 2 / 5, rtol=1e-9
+    )  # d0 = L0 e^g = 5 (P1 - P0), L0 the chord over two segments
+
+    def moved(cps):
+        return dataclasses.replace(curves, control_points=jnp.asarray(cps))
+
+    base = np.asarray(curves.control_points)
+    scale = np.hypot(30.0, 10.0)
+    # the second segment's first inner control point moved sideways: the
+    # positions still join and end at the goal, the tangents at the joint differ
+    kinked = base.copy()
+    kinked[0, 1, 1] += np.array([0.0, 1e-3])
+
+    def unit(v):
+        return v / np.linalg.norm(v)
+
+    kink = np.linalg.norm(unit(kinked[0, 1, 1] - kinked[0, 1, 0])
+                          - unit(base[0, 0, 5] - base[0, 0, 4]))
+    for name, cps, err in (
+        ("shifted by 1 mm", base + np.array([0.0, 1e-3]), 1e-3 / scale),
+        ("kinked at the joint", kinked, kink),
+        ("collapsed onto the start", base * 0.0, 1.0),  # zero length
+    ):
+        c = _certify(moved(cps), mask, prob)
+        assert not bool(c.feasible), name
+        assert float(c.endpoint_margin[0]) < 0, name
+        np.testing.assert_allclose(float(c.endpoint_error[0]), err, rtol=1e-6)
+
+
 @_PLANNED
 def test_plan_is_invariant_to_rigid_motion(planned):
     s, r = planned
@@ -745,6 +816,8 @@ def _fake_certificates(lengths, feasible):
         torsion_margin=np.full((n, 1), np.inf),
         curvature_jump=0.0 * one,
         continuity_margin=np.full((n, 1), np.inf),
+        endpoint_error=0.0 * one,
+        endpoint_margin=np.full((n, 1), np.inf),
         margins=np.concatenate([m, np.full((n, 1), np.inf), m, m, 0.0 * m], 1),
         feasible=ok,
     )

@@ -314,11 +314,12 @@ def banked_torsion(curves, max_curvature, t):
 def certify_chain(curves, seg_mask, case, num_samples=2000):
     """Certify one replanned chain: the planner's exact certificate
     (:func:`phjax.planning.certify`: exact curvature maximum, Lipschitz
-    clearance bound, G² joins; in 3D the torsion is checked where the vehicle
-    banks, ``|τ| min(1, |κ|/κmax) <= τmax`` on dense samples, because the exact
-    max ``|τ|`` is unbounded near inflections) plus the start-curvature match,
-    the climb angle (dense samples) and separation from the other vehicles
-    (their positions at ``case.times``; Lipschitz bound in time).
+    clearance bound, G² joins and end poses; in 3D the torsion is checked
+    where the vehicle banks, ``|τ| min(1, |κ|/κmax) <= τmax`` on dense samples,
+    because the exact max ``|τ|`` is unbounded near inflections) plus the
+    start-curvature match, the climb angle (dense samples) and separation
+    from the other vehicles (their positions at ``case.times``; Lipschitz
+    bound in time).
 
     Returns:
         ``(margins (7,) in the order of MARGIN_NAMES, energy, length)``.
@@ -369,6 +370,9 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
         )
     else:
         sep = jnp.asarray(jnp.inf, dtype)
+    # G² joins; a chain off its poses (never built so) is not certified either
+    ok_ends = cert.endpoint_margin[0] >= 0
+    cont = jnp.where(ok_ends, cert.continuity_margin[0], -jnp.inf)
     margins = jnp.stack(
         [
             cert.curvature_margin[0],
@@ -376,7 +380,7 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
             cert.clearance_margin[0],
             climb_margin,
             sep,
-            cert.continuity_margin[0],
+            cont,
             tol - start_jump,
         ]
     ).astype(dtype)

@@ -26,6 +26,11 @@ What is certified, per active vehicle ``i`` and segment ``k``:
 * **curvature continuity** (G²) at the joints of chains: the jump of the exact
   end curvature vectors (from the control points) is at most
   ``continuity_tolerance κmax``.
+* **end poses**: the chain starts at the start pose and ends at the goal pose,
+  and its segments join (positions and tangent directions), each within
+  ``endpoint_tolerance`` (positions relative to ``max(1 m, chord)``): curves
+  that are not a path of the problem (a degenerate or cancelled construction)
+  are never certified.
 * **equal length** (simultaneous arrival): margin ``-max_i |L_i - V_i T*|`` with
   ``T*`` the latest arrival time; for equal speeds ``-(max L - min L)``. It holds
   when ``>= -length_tolerance``.
@@ -73,6 +78,8 @@ __all__ = ["Certificate", "certify"]
         "torsion_margin",
         "curvature_jump",
         "continuity_margin",
+        "endpoint_error",
+        "endpoint_margin",
         "margins",
         "feasible",
     ],
@@ -100,6 +107,12 @@ class Certificate:
             holds when it is at most ``continuity_tolerance * κmax``.
         continuity_margin: ``(A,)`` ``continuity_tolerance * κmax`` minus that
             jump (``+inf`` for masked agents).
+        endpoint_error: ``(A,)`` the chain's largest deviation from its end
+            poses and between consecutive segments: position gaps relative to
+            ``max(1 m, chord)`` and tangent-direction gaps (unit vectors), the
+            larger of the two (0 for masked agents).
+        endpoint_margin: ``(A,)`` ``endpoint_tolerance`` minus that error
+            (``+inf`` for masked agents).
         margins: ``(5,)`` swarm margins in the order of :data:`MARGIN_NAMES`,
             ``>= 0`` when the constraint holds (equal length: the tolerance
             minus the largest ``|arrival_residual|``, ``+inf`` unless the swarm
@@ -121,12 +134,45 @@ class Certificate:
     torsion_margin: jax.Array
     curvature_jump: jax.Array
     continuity_margin: jax.Array
+    endpoint_error: jax.Array
+    endpoint_margin: jax.Array
     margins: jax.Array
     feasible: jax.Array
 
 
 #: Order of :attr:`Certificate.margins`.
 MARGIN_NAMES = ("curvature", "torsion", "clearance", "separation", "equal_length")
+
+
+def _endpoint_error(curves, active, problem):
+    """``(A,)`` largest end-pose / joint deviation of each chain (see
+    :attr:`Certificate.endpoint_error`); segments are used in order."""
+    from .._numerics import safe_normalize
+
+    cp = curves.control_points  # (A, K, 6, dim)
+    n = jnp.sum(active, axis=-1)  # (A,) active segments
+    last = jnp.maximum(n - 1, 0)
+    rows = jnp.arange(cp.shape[0])
+    scale = jnp.maximum(safe_norm(problem.goal - problem.start), 1.0)
+    u0 = safe_normalize(cp[:, :, 1] - cp[:, :, 0])  # (A, K, dim) start tangents
+    u1 = safe_normalize(cp[:, :, 5] - cp[:, :, 4])  # end tangents
+    err = jnp.maximum(
+        jnp.maximum(
+            safe_norm(cp[:, 0, 0] - problem.start) / scale,
+            safe_norm(cp[rows, last, 5] - problem.goal) / scale,
+        ),
+        jnp.maximum(
+            safe_norm(u0[:, 0] - problem.start_direction),
+            safe_norm(u1[rows, last] - problem.goal_direction),
+        ),
+    )
+    joint = active[:, 1:]  # segment k + 1 active: joint k counts
+    gap = jnp.maximum(
+        safe_norm(cp[:, 1:, 0] - cp[:, :-1, 5]) / scale[:, None],
+        safe_norm(u0[:, 1:] - u1[:, :-1]),
+    )
+    err = jnp.maximum(err, jnp.max(jnp.where(joint, gap, 0.0), axis=-1, initial=0.0))
+    return jnp.where(problem.agent_mask, err, 0.0)
 
 
 def _chord_clearance(curves, active, problem, t, enclose_boxes):
@@ -244,6 +290,7 @@ def certify(
     enclose_boxes: bool = False,
     time_chunk: int = 250,
     continuity_tolerance: jax.Array | float = 1e-6,
+    endpoint_tolerance: jax.Array | float | None = None,
 ) -> Certificate:
     """Certify one swarm's chains against every constraint of ``problem``.
 
@@ -259,6 +306,9 @@ def certify(
         time_chunk: static, time samples per scan step (memory only).
         continuity_tolerance: largest curvature-vector jump at a joint, relative
             to the vehicle's κmax.
+        endpoint_tolerance: largest end-pose and joint deviation (relative
+            positions, unit tangents); ``None``: ``max(1e-6, 1000 eps)`` of the
+            curves' dtype (1e-6 in float64, 1.2e-4 in float32).
 
     Returns:
         :class:`Certificate`. Jit- and vmap-able (``vmap`` over swarms).
@@ -320,6 +370,13 @@ def certify(
     cont_margin = jnp.where(agent, ctol - jump, jnp.inf)
     cont_ok = jnp.all(cont_margin >= 0)
 
+    end_err = _endpoint_error(curves, active, problem)
+    if endpoint_tolerance is None:
+        endpoint_tolerance = max(1e-6, 1e3 * float(jnp.finfo(dtype).eps))
+    etol = jnp.asarray(endpoint_tolerance, dtype=dtype)
+    end_margin = jnp.where(agent, etol - end_err, jnp.inf)
+    end_ok = jnp.all(end_margin >= 0)
+
     resid = equal_length_residual(length, speed, agent)
     tol = jnp.asarray(length_tolerance, dtype=dtype)
     # tolerance − the largest deviation where simultaneous arrival is asked of
@@ -349,6 +406,7 @@ def certify(
         & (margins[3] >= 0)
         & eq_ok
         & cont_ok
+        & end_ok
     )
     return Certificate(
         segment_max_curvature=kmax,
@@ -365,6 +423,8 @@ def certify(
         torsion_margin=tors_margin,
         curvature_jump=jump,
         continuity_margin=cont_margin,
+        endpoint_error=end_err,
+        endpoint_margin=end_margin,
         margins=margins,
         feasible=feasible,
     )

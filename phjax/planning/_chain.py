@@ -87,6 +87,10 @@ class ChainParams:
         return self.free_angles.shape[-2]
 
 
+#: Bound on the log end-derivative magnitudes (units of ``L0``) a chain uses.
+LOG_MAGNITUDE_LIMIT = 8.0
+
+
 def direction_of_angles(angles: jax.Array) -> jax.Array:
     """Unit vectors from ``(..., 1)`` heading or ``(..., 2)`` (heading, climb)."""
     h = angles[..., 0]
@@ -171,7 +175,9 @@ def segment_endpoints(
     logm = jnp.where(after, 0.0, logm)
     # the goal's end derivative belongs to segment n - 1 only; a dummy segment
     # starts at the goal with unit magnitude (straight, unit speed in L0).
-    mag_end = unit * jnp.exp(logm)
+    # clipped: past e^8 L0 the Hermite solution cancels catastrophically (at
+    # e^50 its end is off by 1e8 m, at e^710 it overflows to a degenerate curve)
+    mag_end = unit * jnp.exp(jnp.clip(logm, -LOG_MAGNITUDE_LIMIT, LOG_MAGNITUDE_LIMIT))
     mag_start = jnp.where(is_goal | after, unit, mag_end)
     d_start = mag_start[:, None] * direc
     d_end = mag_end[:, None] * direc

@@ -301,6 +301,7 @@ def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
         ("torsion", cert.torsion_margin),
         ("clearance", cert.clearance_margin),
         ("continuity", cert.continuity_margin),
+        ("endpoints", cert.endpoint_margin),
     ):
         for i in range(n):
             if not (m[i] >= 0):
@@ -574,12 +575,13 @@ def _plan_arrays(
 
 def _vehicle_ok(cert, b, n):
     """``(n,)`` bool: vehicle ``i`` of swarm ``b`` meets its own constraints
-    (curvature, torsion, clearance, G² joints)."""
+    (curvature, torsion, clearance, G² joints, end poses)."""
     return (
         (cert.curvature_margin[b, :n] >= 0)
         & (cert.torsion_margin[b, :n] >= 0)
         & (cert.clearance_margin[b, :n] >= 0)
         & (cert.continuity_margin[b, :n] >= 0)
+        & (cert.endpoint_margin[b, :n] >= 0)
     )
 
 
