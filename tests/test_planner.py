@@ -323,6 +323,34 @@ def test_separation_bound_is_below_a_dense_oracle_and_close(planned):
     assert dense - 1e-3 <= got <= dense + 1e-6, (got, dense)
 
 
+@_PLANNED
+def test_float32_certifies_equal_length_to_the_floats_resolution(planned):
+    """float32 cannot resolve the 1e-6 m equal-length tolerance at these
+    lengths (an ulp at 30 m is 1.9e-6 m): there the certificate's tolerance is
+    8 ulps of the longest path, so a plan rounded to float32 still certifies
+    its simultaneous arrival, and a real difference is still caught."""
+    s, r = planned
+    prob = s.to_problem()
+
+    def f32(x):
+        x = jnp.asarray(x)
+        return x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    curves = jax.tree_util.tree_map(f32, r.curves)
+    prob32 = jax.tree_util.tree_map(f32, prob)
+    mask = jnp.asarray(r.segment_mask)
+    c = _certify(curves, mask, prob32)
+    tol = 8 * np.finfo(np.float32).eps * float(np.max(c.length))
+    assert 1e-6 < tol < 1e-4
+    resid = float(np.max(np.abs(c.arrival_residual)))
+    np.testing.assert_allclose(float(c.margins[4]), tol - resid, rtol=1e-6)
+    assert resid < tol and bool(c.feasible), c.margins
+    # 0.1 % faster: the arrival differs by ~0.03 m, far above the tolerance
+    fast = dataclasses.replace(prob32, speed=prob32.speed.at[0].multiply(1.001))
+    c = _certify(curves, mask, fast)
+    assert float(c.margins[4]) < -1e-2 and not bool(c.feasible)
+
+
 def test_certification_catches_a_curvature_jump_at_a_joint():
     """A C¹ chain whose joint curvatures differ is not certified (G² check)."""
     from phjax.planning._chain import ChainParams, build_chain

@@ -301,7 +301,9 @@ def certify(
         problem: unbatched :class:`SwarmProblem` with ``A`` agents.
         num_samples: static, parameter samples per segment (>= 2000 for the
             certificate; the time grid has ``num_samples K`` samples).
-        length_tolerance: absolute tolerance [m] of the equal-length condition.
+        length_tolerance: absolute tolerance [m] of the equal-length condition
+            (raised to 8 ulps of the longest path where the dtype cannot
+            resolve it: float32).
         enclose_boxes: check boxes as their enclosing balls (the thesis' option).
         time_chunk: static, time samples per scan step (memory only).
         continuity_tolerance: largest curvature-vector jump at a joint, relative
@@ -378,7 +380,13 @@ def certify(
     end_ok = jnp.all(end_margin >= 0)
 
     resid = equal_length_residual(length, speed, agent)
-    tol = jnp.asarray(length_tolerance, dtype=dtype)
+    # never below the float's resolution at the longest path (8 ulps: 1e-14 m
+    # in float64, where 1e-6 m governs; 4e-5 m at 40 m in float32)
+    longest = jnp.max(jnp.where(agent, length, 0.0))
+    tol = jnp.maximum(
+        jnp.asarray(length_tolerance, dtype=dtype),
+        8.0 * jnp.finfo(dtype).eps * longest,
+    )
     # tolerance − the largest deviation where simultaneous arrival is asked of
     # two or more vehicles (>= 0 holds, as every margin), vacuous (inf) else
     eq_required = problem.equal_length & (jnp.sum(agent) > 1)

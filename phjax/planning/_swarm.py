@@ -293,7 +293,7 @@ def save_result(result: PlanResult, path) -> str:
     return atomic_write_text(path, text + "\n")
 
 
-def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
+def _violations(cert, names, eq_required: bool) -> list[str]:
     out = []
     n = len(names)
     for label, m in (
@@ -315,12 +315,12 @@ def _violations(cert, names, eq_required: bool, tol: float) -> list[str]:
                 )
     if eq_required:
         r = cert.arrival_residual[:n]
-        if not (np.max(np.abs(r)) <= tol):
+        # the certificate's margin: its tolerance is ``length_tolerance`` or,
+        # where the float cannot resolve that, a few ulps of the longest path
+        margin = float(cert.margins[4])
+        if not (margin >= 0):
             worst = int(np.argmax(np.abs(r)))
-            out.append(
-                f"equal_length: {names[worst]} margin "
-                f"{tol - float(np.max(np.abs(r))):.6g}"
-            )
+            out.append(f"equal_length: {names[worst]} margin {margin:.6g}")
     return out
 
 
@@ -334,7 +334,6 @@ def _result_from_arrays(
     method,
     iterations,
     timing,
-    tol,
     level=(0, "default"),
 ) -> PlanResult:
     from .. import PHQuintic, bending_energy, classify_shape
@@ -364,7 +363,7 @@ def _result_from_arrays(
     min_sep = float(np.min(pair)) if n > 1 else float("inf")
     margins = {k: float(v) for k, v in zip(MARGIN_NAMES, cert.margins, strict=True)}
     eq_req = bool(eq_flags[b])
-    viol = _violations(cert, names, eq_req, tol)
+    viol = _violations(cert, names, eq_req)
     feasible = bool(cert.feasible) and not viol
     return PlanResult(
         scenario=scen_name,
@@ -1126,7 +1125,6 @@ def plan_swarms(
         np.asarray, (out["curves"], out["segment_mask"], out["certificate"])
     )
     eq_flags = np.asarray(prob.equal_length)
-    tol = float(config.length_tolerance)
     return [
         _result_from_arrays(
             b,
@@ -1138,7 +1136,6 @@ def plan_swarms(
             method,
             out["iterations"],
             out["timing"],
-            tol,
             level=(int(out["level"][b]), out["levels"][int(out["level"][b])]),
         )
         for b in range(len(names))
