@@ -33,7 +33,8 @@ What is certified, per active vehicle ``i`` and segment ``k``:
   are never certified.
 * **equal length** (simultaneous arrival): margin ``-max_i |L_i - V_i T*|`` with
   ``T*`` the latest arrival time; for equal speeds ``-(max L - min L)``. It holds
-  when ``>= -length_tolerance``.
+  when ``>= -length_tolerance`` (at least 8 ulps of the longest path: float32
+  cannot resolve 1e-6 m at tens of metres).
 
 ``feasible`` is True iff every margin is ``>= 0`` (equal length: within the
 tolerance, only when the problem asks for it) and every value is finite. A bound
@@ -48,7 +49,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from .._numerics import safe_norm
+from .._numerics import safe_norm, safe_normalize
 from ._costs import (
     chain_lengths,
     equal_length_residual,
@@ -147,8 +148,6 @@ MARGIN_NAMES = ("curvature", "torsion", "clearance", "separation", "equal_length
 def _endpoint_error(curves, active, problem):
     """``(A,)`` largest end-pose / joint deviation of each chain (see
     :attr:`Certificate.endpoint_error`); segments are used in order."""
-    from .._numerics import safe_normalize
-
     cp = curves.control_points  # (A, K, 6, dim)
     n = jnp.sum(active, axis=-1)  # (A,) active segments
     last = jnp.maximum(n - 1, 0)
