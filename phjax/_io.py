@@ -27,6 +27,7 @@ __all__ = [
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
+    "capped_legend",
     "one_line",
     "prepare_out_dir",
     "print_error",
@@ -105,6 +106,24 @@ def atomic_write_bytes(path, data: bytes) -> str:
 def atomic_write_text(path, text: str) -> str:
     """Write UTF-8 ``text`` to ``path`` atomically; returns the path."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+# A figure's legend lists at most this many entries, so that a crowd's legend
+# cannot grow taller than its axes (constrained layout would collapse them).
+MAX_LEGEND_ENTRIES = 10
+
+
+def capped_legend(ax, limit: int = MAX_LEGEND_ENTRIES, **kwargs):
+    """``ax.legend(**kwargs)`` over at most ``limit`` entries: beyond that, the
+    first ``limit - 1`` and one entry counting the rest; returns the legend."""
+    handles, labels = ax.get_legend_handles_labels()
+    if len(labels) > limit:
+        from matplotlib.lines import Line2D
+
+        rest = len(labels) - limit + 1
+        handles = handles[: limit - 1] + [Line2D([], [], color="none")]
+        labels = labels[: limit - 1] + [f"+ {rest} more"]
+    return ax.legend(handles, labels, **kwargs)
 
 
 def save_figure(fig, path, **kwargs) -> str:

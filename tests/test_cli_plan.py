@@ -301,3 +301,74 @@ def test_argparse_usage_errors_exit_2(tmp_path):
     with pytest.raises(SystemExit) as info:
         main(["thesis-2d", "--out", str(tmp_path), "--method", "magic"])
     assert info.value.code == 2
+
+
+
+def test_crowd_figures_keep_their_axes_and_name_the_closest_pairs():
+    """Twelve vehicles (66 pairs) swapping across a circle: the legends list at
+    most ten curves, the axes are not squeezed away by a legend (constrained
+    layout would warn and collapse them), and the pairs named in the separation
+    figure are circle neighbours, the closest pairs of the symmetric crossing
+    (their distance at the crossing scales with sin(Δangle / 2))."""
+    import io
+    import warnings
+    from types import SimpleNamespace
+
+    import jax.numpy as jnp
+
+    from phjax import PHQuintic, planar_hermite, select_min_energy
+    from phjax.planning import Pose, Scenario, Vehicle
+    from phjax.planning._cli_plots import (
+        MAX_LEGEND_ENTRIES,
+        plot_curvature,
+        plot_paths,
+        plot_separation,
+    )
+    from phjax.planning._scenario import ScenarioOptions
+
+    n = 12
+    a = 2 * np.pi * np.arange(n) / n
+    start = 50.0 * np.stack([np.cos(a), np.sin(a)], -1)
+    goal = -start + 3.0 * np.stack([-np.sin(a), np.cos(a)], -1)  # miss the centre
+    tangent = (goal - start) / np.linalg.norm(goal - start, axis=-1, keepdims=True)
+    d = 100.0 * tangent
+    c = select_min_energy(planar_hermite(*map(jnp.asarray, (start, d, goal, d))))
+    curves = PHQuintic(c.control_points[:, None], c.preimage[:, None])
+    names = tuple(f"V{i}" for i in range(n))
+    result = SimpleNamespace(names=names, curves=curves, feasible=True,
+                             method="gradient", segment_mask=np.ones((n, 1), bool))
+    heading = np.degrees(np.arctan2(tangent[:, 1], tangent[:, 0]))
+    vehicles = tuple(
+        Vehicle(nm, Pose.from_heading(tuple(p), h), Pose.from_heading(tuple(q), h),
+                0.2, float("inf"), 1.5, 15.0)
+        for nm, p, q, h in zip(names, start, goal, heading, strict=True)
+    )
+    scen = Scenario("crowd", 2, vehicles, (), ScenarioOptions(equal_length=False))
+    for fn in (plot_paths, plot_separation, plot_curvature):
+        ax = fn(result, scen)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            ax.figure.savefig(io.BytesIO(), format="png")  # runs the layout
+        legend = ax.get_legend()
+        labels = [] if legend is None else [t.get_text() for t in legend.texts]
+        assert len(labels) <= MAX_LEGEND_ENTRIES, (fn.__name__, labels)
+        box = ax.get_position()
+        assert box.width > 0.5 and box.height > 0.5, (fn.__name__, box)
+        if fn is plot_separation:
+            named = [lab.split("–") for lab in labels if "–" in lab]
+            assert len(named) == MAX_LEGEND_ENTRIES - 2  # + others, required
+            gaps = {abs(int(i[1:]) - int(j[1:])) for i, j in named}
+            assert gaps <= {1, n - 1}, named
+            assert f"{n * (n - 1) // 2 - len(named)} other pairs" in labels
+        if fn is plot_curvature:
+            assert f"{n - MAX_LEGEND_ENTRIES + 1} other vehicles" in labels
+    # the cap the other verbs' figures use (avoidance, mission)
+    from matplotlib.figure import Figure
+
+    from phjax._io import capped_legend
+
+    ax = Figure().add_subplot()
+    for i in range(15):
+        ax.plot([0, 1], [i, i], label=f"V{i}")
+    labels = [t.get_text() for t in capped_legend(ax).texts]
+    assert labels == [f"V{i}" for i in range(9)] + ["+ 6 more"]

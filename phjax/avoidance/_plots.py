@@ -26,7 +26,7 @@ def save_figures(scenario, res, out, *, gif=False):
     import matplotlib.pyplot as plt
 
     from .. import curvature, evaluate
-    from .._io import atomic_path, save_figure
+    from .._io import atomic_path, capped_legend, save_figure
     from ._simulate import parse_popups
 
     t = jnp.linspace(0.0, 1.0, 200)
@@ -57,7 +57,7 @@ def save_figures(scenario, res, out, *, gif=False):
         pts = np.asarray(evaluate(path, t)).reshape(-1, path.dim)
         ax.plot(pts[:, 0], pts[:, 1], label=name)
     ax.set_aspect("equal")
-    ax.legend(loc="best")
+    capped_legend(ax, loc="best")
     ax.set_title("flown paths, pop-ups (red), descriptions (dashed), detections (^)",
                  fontsize=9)
     if scenario.dimension == 3:
@@ -76,7 +76,7 @@ def save_figures(scenario, res, out, *, gif=False):
         ax.axhline(-v.max_curvature if path.dim == 2 else 0.0, color="r", ls=":")
     ax.set_xlabel("segment index + parameter")
     ax.set_ylabel("curvature [1/m]")
-    ax.legend(loc="best")
+    capped_legend(ax, loc="best")
     fig.tight_layout()
     save_figure(fig, os.path.join(out, "curvature.png"), dpi=110)
     plt.close(fig)
@@ -105,6 +105,7 @@ def _altitude_profiles(ax, res, popups, known, t):
     """Altitude against distance flown; each box's height band (pop-ups red,
     known grey) over the stretch where the path is above or below its footprint."""
     from .. import evaluate
+    from .._io import capped_legend
 
     boxes = [(np.asarray(ob.min), np.asarray(ob.max), colour)
              for ob, colour in [(p.obstacle, "tab:red") for p in popups]
@@ -124,4 +125,4 @@ def _altitude_profiles(ax, res, popups, known, t):
     ax.set_ylabel("altitude [m]")
     ax.set_title("altitude; boxes below or above the path (edged in its colour)",
                  fontsize=9)
-    ax.legend(loc="best")
+    capped_legend(ax, loc="best")

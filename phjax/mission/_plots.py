@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from .._io import atomic_path, save_figure
+from .._io import atomic_path, capped_legend, save_figure
 
 __all__ = ["FIGURES", "save_figures", "save_animation"]
 
@@ -121,7 +121,7 @@ def plot_mission(res, ax=None, *, tracks=None):
     ax.set_ylabel("y [m]")
     status = "all constraints certified" if res.feasible else "NOT certified"
     ax.set_title(f"{res.scenario.name}: {status}", fontsize=10)
-    ax.legend(fontsize=6, ncol=3, loc="upper left")
+    capped_legend(ax, 12, fontsize=6, ncol=3, loc="upper left")
     return ax
 
 
@@ -144,7 +144,7 @@ def plot_curvature(res, ax=None):
         ax.axhline(v.max_curvature, color=c, ls="--", lw=0.6)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("|κ| [1/m]")
-    ax.legend(fontsize=7)
+    capped_legend(ax, fontsize=7)
     ax.set_title("curvature of the flown paths (dashed: κmax)", fontsize=9)
     return ax
 
@@ -172,7 +172,7 @@ def plot_separation(res, ax=None, *, tracks=None):
     ax.set_xlabel("time [s]")
     ax.set_ylabel("distance [m]")
     ax.set_yscale("log")
-    ax.legend(fontsize=7)
+    capped_legend(ax, fontsize=7)
     ax.set_title("separation in flight (dashed: Rs_i + Rs_j)", fontsize=9)
     return ax
 

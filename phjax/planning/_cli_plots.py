@@ -18,7 +18,7 @@ import os
 
 import numpy as np
 
-from .._io import save_figure
+from .._io import MAX_LEGEND_ENTRIES, save_figure
 
 __all__ = [
     "chain_samples",
@@ -38,6 +38,49 @@ def _new_axes(ax, projection=None):
 
     fig = Figure(figsize=(6.4, 5.2), layout="constrained")
     return fig.add_subplot(projection=projection)
+
+
+# A legend lists at most MAX_LEGEND_ENTRIES curves; a crowd's other curves are
+# drawn thin and grey under one entry, so the axes keep their size however many
+# vehicles (or pairs: n (n - 1) / 2) a scenario holds.
+
+
+def _highlighted(scores, limit: int = MAX_LEGEND_ENTRIES):
+    """Which of the curves scored ``scores`` (smaller = closer to its bound) get
+    their own colour and legend entry: all of them up to ``limit``, else the
+    ``limit - 1`` smallest (one entry is kept for the others)."""
+    scores = np.asarray(scores, dtype=float)
+    if scores.size <= limit:
+        return np.ones(scores.size, bool)
+    keep = np.zeros(scores.size, bool)
+    keep[np.argsort(scores, kind="stable")[: limit - 1]] = True
+    return keep
+
+
+# the named curves' colours when grey lines stand for the others: the default
+# cycle without its grey (C7)
+_NAMED_COLOURS = tuple(f"C{k}" for k in (0, 1, 2, 3, 4, 5, 6, 8, 9))
+
+
+def _curve_styles(keep, what: str):
+    """Line styles for curves flagged by :func:`_highlighted`, and the order
+    to draw them in (named first, so the legend lists them before the others)."""
+    keep = np.asarray(keep, bool)
+    if keep.all():
+        return [{} for _ in keep], list(range(keep.size))
+    styles, k = [], 0
+    for named in keep:
+        if named:
+            styles.append({"color": _NAMED_COLOURS[k % len(_NAMED_COLOURS)],
+                           "zorder": 2})
+            k += 1
+        else:
+            styles.append({"color": "0.6", "lw": 0.6, "alpha": 0.7, "zorder": 1,
+                           "label": None})
+    order = [int(i) for i in np.flatnonzero(keep)] + [
+        int(i) for i in np.flatnonzero(~keep)]
+    styles[order[k]]["label"] = f"{int(np.sum(~keep))} other {what}"
+    return styles, order
 
 
 def chain_samples(result, num: int = 400, *, what: str = "position"):
@@ -180,25 +223,34 @@ def plot_paths(result, scenario, ax=None, *, num: int = 400):
     ax = _new_axes(ax, "3d" if dim == 3 else None)
     _, pos = chain_samples(result, num)
     rs = max(v.safety_radius for v in scenario.vehicles)
+    # a crowd is named at its starts instead of in a legend taller than the axes
+    legend = len(result.names) <= MAX_LEGEND_ENTRIES
     if dim == 2:
         from matplotlib.patches import Circle
 
         _draw_obstacles_2d(ax, scenario, rs)
         for name, p, v in zip(result.names, pos, scenario.vehicles, strict=True):
-            (line,) = ax.plot(p[:, 0], p[:, 1], label=name)
+            (line,) = ax.plot(p[:, 0], p[:, 1], label=name if legend else None)
             for q in (v.start.position, v.goal.position):
                 ax.add_patch(
                     Circle(q, v.safety_radius, fill=False, ec=line.get_color(), lw=0.8)
                 )
             ax.plot(*v.start.position, "o", color=line.get_color())
             ax.plot(*v.goal.position, "s", color=line.get_color())
+            if not legend:
+                ax.annotate(name, v.start.position, fontsize=6,
+                            color=line.get_color(), xytext=(3, 3),
+                            textcoords="offset points")
         ax.set_aspect("equal", adjustable="datalim")
     else:
         _draw_obstacles_3d(ax, scenario)
         for name, p, v in zip(result.names, pos, scenario.vehicles, strict=True):
-            (line,) = ax.plot(p[:, 0], p[:, 1], p[:, 2], label=name)
+            (line,) = ax.plot(p[:, 0], p[:, 1], p[:, 2],
+                              label=name if legend else None)
             ax.scatter(*v.start.position, marker="o", color=line.get_color())
             ax.scatter(*v.goal.position, marker="s", color=line.get_color())
+            if not legend:
+                ax.text(*v.start.position, name, fontsize=6, color=line.get_color())
         ax.set_zlabel("z [m]")
         allp = np.concatenate(pos)
         ax.set_box_aspect(np.maximum(np.ptp(allp, axis=0), 1e-9))  # equal scales
@@ -206,13 +258,16 @@ def plot_paths(result, scenario, ax=None, *, num: int = 400):
     ax.set_ylabel("y [m]")
     status = "feasible" if result.feasible else "INFEASIBLE"
     ax.set_title(f"{scenario.name} ({result.method}, {status})")
-    ax.legend(loc="best", fontsize="small")
+    if legend:
+        ax.legend(loc="best", fontsize="small")
     return ax
 
 
 def plot_separation(result, scenario, ax=None, *, num_times: int = 2000):
     """Distance between every pair of vehicles over time, with the required
-    distance ``Rs_i + Rs_j`` (2 Rs for equal radii) as a dashed line.
+    distance ``Rs_i + Rs_j`` (2 Rs for equal radii) as a dashed line. Beyond
+    :data:`MAX_LEGEND_ENTRIES` pairs, the pairs that come closest to their
+    required distance are coloured and named; the others are thin grey lines.
 
     Returns:
         The Axes.
@@ -225,11 +280,15 @@ def plot_separation(result, scenario, ax=None, *, num_times: int = 2000):
         ax.text(0.5, 0.5, "single vehicle", ha="center", transform=ax.transAxes)
         return ax
     times, dist = distance_profiles(result, speeds, num_times)
-    required = set()
-    for i in range(n):
-        for j in range(i + 1, n):
-            ax.plot(times, dist[i, j], label=f"{result.names[i]}–{result.names[j]}")
-            required.add(rs[i] + rs[j])
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    margin = [np.min(dist[i, j]) - rs[i] - rs[j] for i, j in pairs]
+    keep = _highlighted(margin, MAX_LEGEND_ENTRIES - 1)  # one for `required`
+    styles, order = _curve_styles(keep, "pairs")
+    for k in order:
+        i, j = pairs[k]
+        style = {"label": f"{result.names[i]}–{result.names[j]}"} | styles[k]
+        ax.plot(times, dist[i, j], **style)
+    required = {rs[i] + rs[j] for i, j in pairs}
     for k, r in enumerate(sorted(required)):
         label = "required (Rs_i + Rs_j)" if k == 0 else None
         ax.axhline(r, color="k", ls="--", lw=1, label=label)
@@ -244,11 +303,17 @@ def plot_separation(result, scenario, ax=None, *, num_times: int = 2000):
 def _profile(result, scenario, ax, what, bound_key, ylabel):
     ax = _new_axes(ax)
     s_list, k_list = chain_samples(result, 800, what=what)
-    for name, s, k, v in zip(
-        result.names, s_list, k_list, scenario.vehicles, strict=True
-    ):
-        (line,) = ax.plot(s, k, label=name)
-        b = getattr(v, bound_key)
+    bounds = [getattr(v, bound_key) for v in scenario.vehicles]
+    # a crowd names its vehicles nearest their bound (relative margin)
+    keep = _highlighted([
+        (b - np.max(np.abs(k))) / b if np.isfinite(b) else np.inf
+        for k, b in zip(k_list, bounds, strict=True)
+    ])
+    styles, order = _curve_styles(keep, "vehicles")
+    for i in order:
+        b = bounds[i]
+        style = {"label": result.names[i]} | styles[i]
+        (line,) = ax.plot(s_list[i], k_list[i], **style)
         if np.isfinite(b):
             ax.axhline(b, color=line.get_color(), ls="--", lw=0.8)
             if scenario.dimension == 2 or what == "torsion":
