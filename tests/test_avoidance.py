@@ -752,3 +752,73 @@ def test_flight_capacity_and_prior_descriptions_are_checked_before_solving():
         with pytest.raises(ValueError, match=r"`descriptions\[0\]` must be \(lo, hi\) "
                            "of 2 numbers"):
             simulate_flight(sc, initial="hermite", descriptions={0: bad})
+
+
+def test_perception_runs_until_arrival_and_a_cap_is_reported(flight):
+    """By default every acquisition is simulated until the last vehicle
+    arrives (a fixed cap of 12 detection instants used to end perception
+    silently: a four-vehicle flight with noisy cameras never saw its third
+    pop-up); a cap set by the user is reported by an event."""
+    assert not any(e["kind"] == "perception-stopped" for e in flight.events)
+    capped = simulate_flight(builtin_scenario("avoid-table-6-1"), initial="hermite",
+                             max_events=1)
+    seen = sorted({e["time_s"] for e in capped.events if e["kind"] == "detected"})
+    stops = [e for e in capped.events if e["kind"] == "perception-stopped"]
+    assert len(seen) == 1 and len(stops) == 1
+    assert stops[0]["time_s"] == seen[0] and "max_events=1" in stops[0]["reason"]
+    with pytest.raises(ValueError, match="max_events"):
+        simulate_flight(builtin_scenario("avoid-table-6-1"), initial="hermite",
+                        max_events=0)
+
+
+def test_separation_bound_holds_between_samples_and_is_second_order():
+    """The replan certificate's separation bound (per interval between the
+    others' sample times) against dense NumPy distances: a vehicle on a
+    straight line passes another that turns on a circle at its curvature
+    bound and stops at its goal inside an interval. The bound never exceeds
+    the true minimum over an interval; with the others' speeds and
+    curvature bounds it is within the second-order allowance of it, and
+    without them it is the first-order bound."""
+    from phjax.avoidance._kernels import separation_lower_bound
+    from phjax.avoidance._problem import replan_case
+
+    V, Vj, kj, k_own = 12.0, 10.0, 0.2, 0.2
+    T, horizon, t_stop = 33, 8.0, 5.1  # t_stop inside the interval [5.0, 5.25]
+    tt = np.linspace(0.0, horizon, T)
+
+    def own(t):
+        return np.stack([V * t, np.full_like(t, -6.0)], -1)
+
+    def other(t):
+        s = Vj * np.minimum(t, t_stop)  # arc length, held after t_stop
+        a = kj * s
+        return np.stack([20.0 + np.sin(a) / kj, (1.0 - np.cos(a)) / kj], -1)
+
+    lim = AvoidanceLimits(max_curvature=k_own, speed=V)
+    start = Pose.from_heading((0.0, -6.0), 0.0)
+    goal = Pose.from_heading((V * horizon, -6.0), 0.0)
+    dense = np.linspace(0.0, 1.0, 401)[:, None]
+    t_in = tt[:-1] + dense * np.diff(tt)  # (401, T - 1)
+    true_min = np.min(np.linalg.norm(own(t_in) - other(t_in), axis=-1), axis=0)
+    first = None
+    for known in (False, True):
+        kw = dict(others_speed=[Vj], others_max_curvature=[kj]) if known else {}
+        case = replan_case(start, goal, [], lim, others=other(tt)[None], times=tt,
+                           dtype=np.float64, **kw)
+        bound = np.asarray(separation_lower_bound(jnp.asarray(own(tt)), case))[0]
+        assert np.all(bound <= true_min + 1e-9), np.max(bound - true_min)
+        h = tt[1] - tt[0]
+        if not known:
+            first = bound
+            assert np.max(true_min - bound) > 1.0  # (V + Vj) h / 2 = 2.75 m
+        else:
+            allowance = (V**2 * k_own + Vj**2 * kj) * h**2 / 8.0
+            moving = tt[1:] <= t_stop
+            gap = true_min - bound
+            # the chord's distance is itself within the allowance of the truth;
+            # 0.03 m: the circle's chord falls short of its arc by 0.026 m
+            assert np.all(gap[moving] <= 2 * allowance + 0.03), gap[moving].max()
+            d = np.linalg.norm(own(tt) - other(tt), axis=-1)
+            lipschitz = 0.5 * (d[1:] + d[:-1]) - 0.5 * (V + Vj) * h
+            assert np.all(bound >= lipschitz - 1e-12)
+            assert np.median(gap) < 0.4 * np.median(true_min - first)  # 0.31

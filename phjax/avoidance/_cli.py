@@ -268,10 +268,9 @@ def run_avoid(args) -> int:
     for e in d["events"]:
         c = e.get("clearance")
         extra = f", clearance {c:.4f} m" if isinstance(c, float) else ""
-        print(
-            f"  t={e['time_s']:.2f} s {e['vehicle']} {e['kind']} "
-            f"obstacle {e['obstacle']}{extra}"
-        )
+        what = (f"obstacle {e['obstacle']}" if e.get("obstacle") is not None
+                else e.get("reason", ""))
+        print(f"  t={e['time_s']:.2f} s {e['vehicle']} {e['kind']} {what}{extra}")
     if res.equal_length or res.retimings:
         when = "simultaneous" if res.simultaneous else "spread"
         print(

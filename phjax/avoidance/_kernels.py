@@ -311,6 +311,46 @@ def banked_torsion(curves, max_curvature, t):
     return jnp.abs(tau) * jnp.minimum(1.0, kap / max_curvature)
 
 
+def separation_lower_bound(pos, case):
+    """Lower bounds ``(N, T - 1)`` on the distance to each other vehicle over
+    each interval between the sample times ``case.times`` (own positions
+    ``pos`` ``(T, dim)`` there, the others' ``case.others``).
+
+    First order, always: the distance moves at most ``(V + V_j) h`` per
+    interval. Second order, where the other's speed and acceleration bound
+    are known: the relative position ``e = p - q_j`` has ``|e''| <= A =
+    V² κmax + V_j² κmax_j`` while both fly, so it stays within ``A h² / 8`` of
+    the chord between its samples, whose distance from the origin is exact;
+    an arrival inside the interval (the vehicle stops at its goal: a velocity
+    jump) adds at most ``V h - |chord|`` for the vehicle whose sampled chord
+    is short of ``V h`` (0 for one held there throughout). The larger bound
+    is kept.
+    """
+    e = pos[None] - case.others  # (N, T, dim)
+    dist = safe_norm(e)
+    h = jnp.diff(case.times)  # (T - 1,)
+    known = jnp.isfinite(case.others_speed) & jnp.isfinite(case.others_accel)
+    chord_o = safe_norm(jnp.diff(case.others, axis=1))  # (N, T - 1)
+    vmax_est = safe_div(jnp.max(chord_o, axis=1), jnp.max(h, initial=0.0))
+    v_o = jnp.where(known, case.others_speed, vmax_est)  # (N,)
+    first = 0.5 * (dist[:, 1:] + dist[:, :-1]) - 0.5 * (case.speed + v_o)[:, None] * h
+    a, d = e[:, :-1], jnp.diff(e, axis=1)
+    frac = jnp.clip(safe_div(-jnp.sum(a * d, -1), jnp.sum(d * d, -1)), 0.0, 1.0)
+    to_chord = safe_norm(a + frac[..., None] * d)  # origin to the chord of e
+
+    def stop(v, chord):  # the velocity jump of an arrival inside the interval
+        return jnp.where(chord > 0, jax.nn.relu(v * h - chord), 0.0)
+
+    chord_p = safe_norm(jnp.diff(pos, axis=0))  # (T - 1,)
+    acc = case.speed**2 * case.max_curvature + jnp.where(known, case.others_accel, 0.0)
+    second = to_chord - (
+        acc[:, None] * h**2 / 8.0
+        + stop(case.speed, chord_p)[None]
+        + stop(jnp.where(known, v_o, 0.0)[:, None], chord_o)
+    )
+    return jnp.where(known[:, None], jnp.maximum(first, second), first)
+
+
 def certify_chain(curves, seg_mask, case, num_samples=2000):
     """Certify one replanned chain: the planner's exact certificate
     (:func:`phjax.planning.certify`: exact curvature maximum, Lipschitz
@@ -357,13 +397,8 @@ def certify_chain(curves, seg_mask, case, num_samples=2000):
             case.speed[None],
             tt,
         )[0]
-        dist = safe_norm(pos[None] - case.others)  # (N, T)
         need = case.safety_radius + case.others_radius
-        h = jnp.max(jnp.diff(tt), initial=0.0)
-        vmax = case.speed + jnp.max(
-            safe_div(safe_norm(jnp.diff(case.others, axis=1)), h), initial=0.0
-        )
-        bound = 0.5 * (dist[:, 1:] + dist[:, :-1]) - 0.5 * vmax * h
+        bound = separation_lower_bound(pos, case)  # (N, T - 1)
         sep = jnp.min(
             jnp.where(case.others_mask[:, None], bound - need[:, None], jnp.inf),
             initial=jnp.inf,
@@ -767,7 +802,12 @@ def _constraint_fns(case, cfg, branch):
                 case.speed[None],
                 case.times,
             )[0]
-            need = 1.05 * (rs + case.others_radius)
+            # room for the certificate's second-order bound between samples
+            acc = case.speed**2 * case.max_curvature + jnp.where(
+                jnp.isfinite(case.others_accel), case.others_accel, 0.0
+            )
+            h = jnp.max(jnp.diff(case.times), initial=0.0)
+            need = 1.05 * (rs + case.others_radius) + acc * h**2 / 8.0
             dist = safe_norm(pos[None] - case.others)
             g = jnp.where(case.others_mask[:, None], need[:, None] - dist, -1.0)
             out.append(g.ravel() / scale)

@@ -118,6 +118,8 @@ class FlightState:
         "others",
         "others_mask",
         "others_radius",
+        "others_speed",
+        "others_accel",
         "times",
     ],
     meta_fields=[],
@@ -129,7 +131,11 @@ class ReplanCase:
     Obstacles are axis-aligned boxes (balls enter as their bounding boxes for the
     array form; the certificate sees the exact obstacles). ``primary`` is the
     index of the obstacle that triggered the replan; ``others`` are the other
-    vehicles' positions ``(N, T, dim)`` at ``times`` ``(T,)`` after now.
+    vehicles' positions ``(N, T, dim)`` at ``times`` ``(T,)`` after now, with
+    their airspeeds ``others_speed`` ``(N,)`` (NaN: unknown) and bounds on their
+    accelerations ``others_accel = V_j² κmax_j`` ``(N,)`` (inf: unknown), which
+    let the separation certificate bound the distance between samples to second
+    order instead of by speed alone.
     """
 
     start: jax.Array
@@ -149,6 +155,8 @@ class ReplanCase:
     others: jax.Array
     others_mask: jax.Array
     others_radius: jax.Array
+    others_speed: jax.Array
+    others_accel: jax.Array
     times: jax.Array
 
     @property
@@ -186,6 +194,8 @@ def replan_case(
     others=None,
     others_radius=None,
     times=None,
+    others_speed=None,
+    others_max_curvature=None,
     dtype=None,
     host: bool = False,
 ) -> ReplanCase:
@@ -203,6 +213,9 @@ def replan_case(
         others: optional ``(N, T, dim)`` other vehicles' positions at ``times``.
         others_radius: ``(N,)`` their safety radii (default ``limits``').
         times: ``(T,)`` seconds after now (with ``others``).
+        others_speed, others_max_curvature: optional ``(N,)`` airspeeds [m/s]
+            and curvature bounds [1/m] of the other vehicles (both, or the
+            separation certificate falls back to a first-order bound).
         dtype: float dtype (default JAX's default float).
         host: NumPy arrays instead of device arrays (one transfer when the
             case enters a jitted call; the fast path of the replan).
@@ -269,6 +282,7 @@ def replan_case(
         oth = np.zeros((0, 1, dim))
         times = np.zeros((1,))
         orad = np.zeros((0,))
+        ospeed = oacc = np.zeros((0,))
     else:
         oth = np.asarray(others, float)
         if oth.ndim != 3 or oth.shape[-1] != dim:
@@ -283,6 +297,24 @@ def replan_case(
             if others_radius is None
             else np.asarray(others_radius, float).reshape(oth.shape[0])
         )
+        ospeed = np.full(oth.shape[0], np.nan)
+        oacc = np.full(oth.shape[0], np.inf)
+        if (others_speed is None) != (others_max_curvature is None):
+            raise ValueError(
+                "`others_speed` and `others_max_curvature` go together, got "
+                f"{others_speed!r} and {others_max_curvature!r}"
+            )
+        if others_speed is not None:
+            for name, x in (("others_speed", others_speed),
+                            ("others_max_curvature", others_max_curvature)):
+                x = np.asarray(x, float)
+                if x.shape != (oth.shape[0],) or not np.all(np.isfinite(x) & (x > 0)):
+                    raise ValueError(
+                        f"`{name}` must be {oth.shape[0]} positive finite numbers, "
+                        f"got {x.tolist() if x.ndim else x!r}"
+                    )
+            ospeed = np.asarray(others_speed, float)
+            oacc = ospeed**2 * np.asarray(others_max_curvature, float)
     xp = np if host else jnp
     a = lambda x, dt=dtype: xp.asarray(x, dtype=dt)  # noqa: E731
     return ReplanCase(
@@ -303,5 +335,7 @@ def replan_case(
         others=a(oth),
         others_mask=xp.ones(oth.shape[:1], bool),
         others_radius=a(orad),
+        others_speed=a(ospeed),
+        others_accel=a(oacc),
         times=a(times),
     )

@@ -210,6 +210,8 @@ def replan_avoidance(
     others=None,
     others_radius=None,
     times=None,
+    others_speed=None,
+    others_max_curvature=None,
     obstacle_capacity: int = 4,
     config: GradientConfig | None = None,
     dtype=None,
@@ -229,6 +231,12 @@ def replan_avoidance(
         others, others_radius, times: the other vehicles' positions
             ``(N, T, dim)`` at ``times`` ``(T,)`` seconds from now, and their
             safety radii ``(N,)``: separation ``Rs + Rs_j`` is kept and certified.
+        others_speed, others_max_curvature: optional ``(N,)`` airspeeds [m/s]
+            and curvature bounds [1/m] of the others (given together): the
+            separation certificate then bounds the distance between the sample
+            times to second order (``(V² κmax + V_j² κmax_j) h² / 8``) instead
+            of first order (``(V + V_j) h / 2``), so fewer samples certify a
+            close pass.
         obstacle_capacity: static obstacle capacity (one compile per value).
         config: :class:`GradientConfig` (None: defaults).
         dtype: float dtype (default JAX's default float).
@@ -277,6 +285,8 @@ def replan_avoidance(
         others=others,
         others_radius=others_radius,
         times=times,
+        others_speed=others_speed,
+        others_max_curvature=others_max_curvature,
         dtype=dtype,
         host=True,
     )
@@ -629,6 +639,8 @@ def replan_avoidance_batch(
     others=None,
     others_radius=None,
     times=None,
+    others_speed=None,
+    others_max_curvature=None,
     obstacle_capacity: int = 4,
     config: GradientConfig | None = None,
     dtype=None,
@@ -650,6 +662,8 @@ def replan_avoidance_batch(
         others, others_radius, times: optional ``(B, N, T, dim)``, ``(B, N)``,
             ``(B, T)`` (or shared ``(N, T, dim)``, ``(N,)``, ``(T,)``): the other
             vehicles as in :func:`replan_avoidance` (the same ``N``, ``T`` for all).
+        others_speed, others_max_curvature: optional ``(B, N)`` or shared
+            ``(N,)``, as in :func:`replan_avoidance`.
         obstacle_capacity, config, dtype: as :func:`replan_avoidance`.
 
     Returns:
@@ -692,10 +706,16 @@ def replan_avoidance_batch(
             )
         tt = np.asarray(times, float)
         tt = np.broadcast_to(tt, (n,) + tt.shape[-1:]) if tt.ndim == 1 else tt
-        orad = None
+        orad = ospd = okap = None
         if others_radius is not None:
             orad = np.asarray(others_radius, float)
             orad = np.broadcast_to(orad, (n, oth.shape[1])) if orad.ndim == 1 else orad
+        if others_speed is not None and others_max_curvature is not None:
+            ospd, okap = (
+                np.broadcast_to(x, (n, oth.shape[1])) if x.ndim == 1 else x
+                for x in (np.asarray(others_speed, float),
+                          np.asarray(others_max_curvature, float))
+            )
     cases, blocked = [], []
     for i in range(n):
         try:
@@ -708,6 +728,10 @@ def replan_avoidance_batch(
                 others=None if others is None else oth[i],
                 others_radius=None if others is None or orad is None else orad[i],
                 times=None if others is None else tt[i],
+                others_speed=None if others is None or ospd is None else ospd[i],
+                others_max_curvature=(
+                    None if others is None or okap is None else okap[i]
+                ),
                 dtype=dtype,
                 host=True,
             )

@@ -32,6 +32,7 @@ acquisition times, vehicles and boundary points.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import jax
@@ -376,7 +377,7 @@ def simulate_flight(
     plan_config=None,
     config=None,
     seed: int = 0,
-    max_events: int = 12,
+    max_events: int | None = None,
     obstacle_capacity: int | None = None,
     others_samples: int = 32,
     altitudes=None,
@@ -395,7 +396,11 @@ def simulate_flight(
             :func:`phjax.plan_swarm` (``plan_config``).
         config: :class:`GradientConfig` for the replans.
         seed: seed of the measurement noise.
-        max_events: most detection instants handled (a guard).
+        max_events: most detection instants handled; None (default): every
+            acquisition until the last vehicle arrives. A cap that stops
+            perception early is reported by a ``perception-stopped`` event
+            (pop-ups not yet seen are then never detected; the true
+            clearances still decide ``feasible``).
         obstacle_capacity: static obstacle capacity of the replans; it must
             hold every known obstacle and every pop-up's description (default:
             that count rounded up to a bucket, at least 4), so a replan never
@@ -508,7 +513,15 @@ def simulate_flight(
     def arrival(i):
         return chains[i].t0 + chains[i].length / chains[i].speed
 
-    for _ in range(max_events):
+    if max_events is not None and not (isinstance(max_events, int)
+                                       and max_events >= 1):
+        raise ValueError(
+            f"`max_events` must be None or an int >= 1, got {max_events!r}"
+        )
+    # each pass handles one detection instant and moves `now` on by at least
+    # one interval, so the loop ends when every vehicle has arrived
+    passes = itertools.count() if max_events is None else range(max_events)
+    for _ in passes:
         t_end = max(arrival(i) for i in range(n))
         t_first = now if not events else now + dt
         times = np.arange(t_first, t_end, dt) if popups else np.zeros(0)
@@ -646,6 +659,12 @@ def simulate_flight(
                 others=np.stack(oth) if oth else None,
                 others_radius=np.asarray(ors) if oth else None,
                 times=tt if oth else None,
+                others_speed=(
+                    np.array([chains[m].speed for m in near]) if oth else None
+                ),
+                others_max_curvature=(
+                    np.array([limits[m].max_curvature for m in near]) if oth else None
+                ),
                 obstacle_capacity=obstacle_capacity,
                 config=config,
             )
@@ -683,6 +702,18 @@ def simulate_flight(
                 retimings,
             )
             timing_note = note or timing_note
+    else:  # the cap ran out before the flight did: say so
+        events.append(
+            {
+                "time_s": now,
+                "vehicle": "",
+                "kind": "perception-stopped",
+                "obstacle": None,
+                "clearance": None,
+                "reason": f"max_events={max_events} detection instants handled; "
+                "no later view was simulated",
+            }
+        )
     # finish: the rest of every chain is flown
     out, mins = [], []
     truths = list(scenario.obstacles) + [p.obstacle for p in popups]
