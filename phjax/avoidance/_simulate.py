@@ -228,6 +228,15 @@ class _Chain:
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum[-1])
 
+    def max_curvature(self) -> float:
+        """Exact ``max |κ|`` over the segments in use (cached)."""
+        if not hasattr(self, "_kmax"):
+            from .. import max_curvature
+
+            k = np.asarray(max_curvature(self.curves))
+            self._kmax = float(np.max(np.where(self.mask, k, 0.0)))
+        return self._kmax
+
     def locate(self, s):
         """Segment index and parameter at arc lengths ``s`` (array)."""
         s = np.clip(np.asarray(s, float), 0.0, self.length)
@@ -662,8 +671,11 @@ def simulate_flight(
                 others_speed=(
                     np.array([chains[m].speed for m in near]) if oth else None
                 ),
+                # what the others fly, not their bound: an initial plan
+                # (e.g. the thesis' Hermite one) may break it
                 others_max_curvature=(
-                    np.array([limits[m].max_curvature for m in near]) if oth else None
+                    np.array([max(chains[m].max_curvature(), 1e-9) for m in near])
+                    if oth else None
                 ),
                 obstacle_capacity=obstacle_capacity,
                 config=config,
