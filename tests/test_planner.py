@@ -912,6 +912,78 @@ def test_certified_swarm_far_above_its_dubins_bound_is_replanned_at_level_1(
         prob, "gradient", dataclasses.replace(base, retry_ratio=None), 1)
     assert len(calls) == 1 and out["level"].tolist() == [0, 0, 0]
 
+@pytest.mark.parametrize("lateral", [15.0, 0.0])
+def test_joint_group_is_replaced_by_its_vehicles_alone_when_they_certify(
+        monkeypatch, lateral):
+    """A group planned jointly (overlapping reach boxes) is compared with its
+    vehicles planned alone, and the singletons are kept only when they are
+    shorter and the whole swarm certifies with them. (Found on three 3D
+    vehicles flying parallel 15 m apart: 161, 187 and 163 m jointly at the
+    defaults against 150.2, 150.0 and 151.1 m alone.) The solver is replaced
+    by a stand-in that returns, for a group, each vehicle's minimum-energy
+    PH Hermite interpolant with end derivatives four chords long (a loop that
+    breaks the curvature bound) and, alone, one chord long; the certificate
+    is real.
+    Parallel legs 15 m apart take the singletons; two legs crossing at their
+    midpoints at the same time (``lateral = 0``) keep the joint plan, whose
+    singletons collide."""
+    from helpers import quad_length
+
+    from phjax import PHQuintic, planar_hermite, select_min_energy
+    from phjax.planning import _swarm
+    from phjax.planning._independence import plan_independent
+    from phjax.planning._scenario import stack_problems
+
+    def veh(name, p0, h0, p1, h1):
+        return Vehicle(name, Pose.from_heading(p0, h0), Pose.from_heading(p1, h1),
+                       0.2, float("inf"), 1.5, 12.0)
+
+    if lateral:  # translates of one C-shaped leg, never closer than 15 m
+        vs = (veh("A", (0.0, 0.0), 70.0, (0.0, 60.0), 110.0),
+              veh("B", (lateral, 0.0), 70.0, (lateral, 60.0), 110.0))
+    else:  # mirror images meeting on the mirror line at the same time
+        vs = (veh("A", (0.0, 0.0), 30.0, (40.0, 40.0), 60.0),
+              veh("B", (40.0, 0.0), 150.0, (0.0, 40.0), 120.0))
+    opts = ScenarioOptions(equal_length=False, max_segments=1)
+    prob = stack_problems([Scenario("pair", 2, vs, (), opts)])
+    label = _swarm._escalation_levels(PlanConfig(), 1)[0][0]
+    calls = []
+
+    def stand_in(p, method, config, k_max, progress=None):
+        mask = np.asarray(p.agent_mask)
+        calls.append(int(mask.sum(1).max()))
+        chord = jnp.linalg.norm(p.goal - p.start, axis=-1, keepdims=True)
+        # a group of several vehicles: end derivatives 4 chords long (a loop)
+        scale = chord * jnp.where(jnp.asarray(mask.sum(1) > 1), 4.0, 1.0)[:, None, None]
+        c = select_min_energy(planar_hermite(
+            p.start, scale * p.start_direction, p.goal, scale * p.goal_direction))
+        curves = PHQuintic(c.control_points[..., None, :, :],
+                           c.preimage[..., None, :, :])
+        return dict(curves=curves, segment_mask=mask[..., None], certificate=None,
+                    iterations=0, timing={"compile": 0.0, "solve": 0.0},
+                    level=np.zeros(mask.shape[0], np.int32), levels=[label])
+
+    monkeypatch.setattr(_swarm, "_plan_escalating", stand_in)
+    out = plan_independent(prob, "gradient", PlanConfig(), 1)
+    assert calls[:2] == [2, 1], calls  # the group, then its vehicles alone
+    length = np.asarray(out["certificate"].length)[0, :2]
+    alone = np.array([  # each leg's minimum-energy interpolant, by quadrature
+        quad_length(np.asarray(select_min_energy(planar_hermite(
+            *(jnp.asarray(x, float) for x in (
+                v.start.position, c * np.asarray(v.start.direction),
+                v.goal.position, c * np.asarray(v.goal.direction)))
+        )).control_points))
+        for v in vs
+        for c in [np.linalg.norm(np.subtract(v.goal.position, v.start.position))]
+    ])
+    if lateral:
+        assert bool(out["certificate"].feasible[0])
+        np.testing.assert_allclose(length, alone, rtol=1e-9)
+    else:  # the singletons collide on the mirror line: the joint loops stay
+        assert np.all(length > 1.02 * alone), length / alone  # 1.034
+        assert not bool(out["certificate"].feasible[0])
+
+
 def test_vehicle_alone_stays_certified_among_50_unrelated_vehicles():
     """Independence: a vehicle's plan does not depend on vehicles that cannot
     interact with it (no equal arrival, far apart)."""

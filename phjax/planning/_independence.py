@@ -113,10 +113,11 @@ def _straight(prob: SwarmProblem, shape):
 def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
     """Plan a batch of swarms by independence detection (module docstring).
 
-    Swarms demanding equal arrival, single vehicles, swarms whose vehicles all
-    share one group and every swarm of the thesis method are planned whole;
-    when no swarm splits, the batch goes to
-    :func:`~phjax.planning._swarm._plan_escalating` unchanged.
+    Swarms demanding equal arrival, single vehicles and every swarm of the
+    thesis method are planned whole; when the batch holds no other swarm, it
+    goes to :func:`~phjax.planning._swarm._plan_escalating` unchanged. A group
+    of several vehicles is finally compared with its vehicles planned alone
+    (:func:`_prefer_singletons`).
 
     Returns:
         ``_plan_escalating``'s dict (curves, segment_mask, certificate,
@@ -125,6 +126,7 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
     from .. import PHQuintic
     from ._swarm import (
         BASELINE_LABEL,
+        PLANAR_LABEL,
         _certificate_config,
         _certify_batch,
         _escalation_levels,
@@ -136,18 +138,21 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
     agent = np.asarray(prob.agent_mask)
     nb = agent.shape[0]
     groups = [[np.flatnonzero(agent[b])] for b in range(nb)]
+    free = np.zeros(nb, bool)
     if method == "gradient":
         free = ~np.asarray(prob.equal_length) & (agent.sum(1) > 1)
         for b in np.flatnonzero(free):
             groups[b] = initial_groups(prob, b)
-    split = np.asarray([len(g) > 1 for g in groups])
-    if not split.any():
+    if not free.any():
         return _plan_escalating(prob, method, config, k_max, progress)
-    n_groups = sum(len(groups[b]) for b in np.flatnonzero(split))
-    say(
-        f"{int(agent[split].sum())} vehicle(s) of {int(split.sum())} swarm(s) without"
-        f" equal arrival: {n_groups} independent group(s), each planned alone"
-    )
+    split = np.asarray([len(g) > 1 for g in groups])
+    if split.any():
+        n_groups = sum(len(groups[b]) for b in np.flatnonzero(split))
+        say(
+            f"{int(agent[split].sum())} vehicle(s) of {int(split.sum())} swarm(s)"
+            f" without equal arrival: {n_groups} independent group(s), each"
+            " planned alone"
+        )
     spent = {"compile": 0.0, "solve": 0.0}
     iterations = 0
     plans = {}  # (swarm, vehicle tuple) -> (its call's dict, its row, its level)
@@ -174,7 +179,7 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
                 label = out["levels"][int(out["level"][r])]
                 plans[(b, tuple(ix))] = (out, r, label)
 
-    def assemble():
+    def assemble(groups=groups):
         """Every swarm from its groups' plans, at the batch's agent capacity
         and one segment capacity."""
         k = max(o[0]["segment_mask"].shape[-1] for o in plans.values())
@@ -227,11 +232,15 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
             " planned together"
         )
         plan(merged)
+    cp, pre, segm, cert = _prefer_singletons(
+        prob, groups, plans, plan, assemble, (cp, pre, segm, cert),
+        lambda *a: _certify_batch(*a, prob, cfg_r), spent, say,
+    )
     # one numbering for the batch: the ladder, then the thesis construction
     levels = [lv[0] for lv in _escalation_levels(config, k_max)]
     used = {plans[(b, tuple(g))][2] for b in range(nb) for g in groups[b]}
-    if BASELINE_LABEL in used:
-        levels.append(BASELINE_LABEL)
+    # a 3D group kept in its plane at level 0, then the thesis construction
+    levels += [lab for lab in (PLANAR_LABEL, BASELINE_LABEL) if lab in used]
     index = {label: i for i, label in enumerate(levels)}
     level = [max(index[plans[(b, tuple(g))][2]] for g in groups[b]) for b in range(nb)]
     return dict(
@@ -243,3 +252,67 @@ def plan_independent(prob, method, config, k_max: int, progress=None) -> dict:
         level=np.asarray(level, np.int32),
         levels=levels,
     )
+
+
+def _prefer_singletons(prob, groups, plans, plan, assemble, current, certify,
+                       spent, say):
+    """A group planned jointly because its reach boxes overlap can come out far
+    worse than its vehicles planned alone when their paths never meet (three
+    parallel 3D vehicles 15 m apart: 161, 187 and 163 m jointly against 150.2,
+    150.0 and 151.1 m alone). Plan every vehicle of a multi-vehicle group
+    alone, and keep the singletons of each group that are shorter in total and
+    certified with every other vehicle; the swarm is certified again as a
+    whole, and the joint plans stay unless that passes.
+
+    Mutates ``groups`` (a kept group becomes its singletons). Returns ``(cp,
+    pre, segm, cert)`` of the batch.
+    """
+    from ._swarm import _vehicle_ok
+
+    multi = [(b, g) for b, gs in enumerate(groups) for g in gs if len(g) > 1]
+    if not multi:
+        return current
+    todo = [(b, np.array([i])) for b, g in multi for i in g if (b, (i,)) not in plans]
+    say(f"{len(multi)} joint group(s): their vehicles planned alone for comparison")
+    if todo:
+        plan(todo)
+    trial = [[np.array([i]) for g in gs for i in g] for gs in groups]
+    cp2, pre2, segm2 = assemble(trial)
+    cert2, t_compile, t_run = certify(cp2, pre2, segm2)
+    spent["compile"] += t_compile
+    spent["solve"] += t_run
+    cert0 = current[3]
+    n = np.asarray(prob.agent_mask).shape[1]
+    keep = {}
+    for b, g in multi:
+        ok = _vehicle_ok(cert2, b, n)[g].all()
+        others = np.flatnonzero(np.asarray(prob.agent_mask[b]))
+        ok &= bool(np.all(np.asarray(cert2.pair_margin[b])[np.ix_(g, others)]
+                          [others[None, :] != g[:, None]] >= 0))
+        shorter = (np.sum(np.asarray(cert2.length[b])[g])
+                   <= np.sum(np.asarray(cert0.length[b])[g]))
+        if ok and shorter:
+            keep.setdefault(b, []).append(g)
+    if not keep:
+        return current
+    new = []
+    for b, gs in enumerate(groups):  # only the groups kept become singletons
+        kept = {tuple(g) for g in keep.get(b, [])}
+        new.append(sorted(
+            [np.array([i]) for g in gs if tuple(g) in kept for i in g]
+            + [g for g in gs if tuple(g) not in kept],
+            key=lambda g: g[0],
+        ))
+    cp3, pre3, segm3 = assemble(new)
+    cert3, t_compile, t_run = certify(cp3, pre3, segm3)
+    spent["compile"] += t_compile
+    spent["solve"] += t_run
+    for b in keep:  # a kept group's singletons beside a joint group that was
+        # not kept were not certified together above
+        if not bool(np.asarray(cert3.feasible[b])) and bool(
+                np.asarray(cert0.feasible[b])):
+            return current
+    say(f"{sum(map(len, keep.values()))} joint group(s) replaced by their "
+        "vehicles planned alone (shorter, certified)")
+    groups[:] = new
+    return cp3, pre3, segm3, cert3
