@@ -924,9 +924,9 @@ def test_joint_group_is_replaced_by_its_vehicles_alone_when_they_certify(
     PH Hermite interpolant with end derivatives four chords long (a loop that
     breaks the curvature bound) and, alone, one chord long; the certificate
     is real.
-    Parallel legs 15 m apart take the singletons; two legs crossing at their
-    midpoints at the same time (``lateral = 0``) keep the joint plan, whose
-    singletons collide."""
+    Parallel legs 15 m apart take the singletons; two mirror-image legs
+    (``lateral = 0``), which meet on the mirror line whatever they fly,
+    interact: their singletons are not even planned, the joint plan stays."""
     from helpers import quad_length
 
     from phjax import PHQuintic, planar_hermite, select_min_energy
@@ -965,7 +965,8 @@ def test_joint_group_is_replaced_by_its_vehicles_alone_when_they_certify(
 
     monkeypatch.setattr(_swarm, "_plan_escalating", stand_in)
     out = plan_independent(prob, "gradient", PlanConfig(), 1)
-    assert calls[:2] == [2, 1], calls  # the group, then its vehicles alone
+    # the group, then (only where its separation is idle) its vehicles alone
+    assert calls == ([2, 1] if lateral else [2]), calls
     length = np.asarray(out["certificate"].length)[0, :2]
     alone = np.array([  # each leg's minimum-energy interpolant, by quadrature
         quad_length(np.asarray(select_min_energy(planar_hermite(
@@ -979,7 +980,7 @@ def test_joint_group_is_replaced_by_its_vehicles_alone_when_they_certify(
     if lateral:
         assert bool(out["certificate"].feasible[0])
         np.testing.assert_allclose(length, alone, rtol=1e-9)
-    else:  # the singletons collide on the mirror line: the joint loops stay
+    else:  # mirror images meet on the mirror line: the joint loops stay
         assert np.all(length > 1.02 * alone), length / alone  # 1.034
         assert not bool(out["certificate"].feasible[0])
 

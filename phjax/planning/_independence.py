@@ -260,16 +260,29 @@ def _prefer_singletons(prob, groups, plans, plan, assemble, current, certify,
     worse than its vehicles planned alone when their paths never meet (three
     parallel 3D vehicles 15 m apart: 161, 187 and 163 m jointly against 150.2,
     150.0 and 151.1 m alone). Plan every vehicle of a multi-vehicle group
-    alone, and keep the singletons of each group that are shorter in total and
-    certified with every other vehicle; the swarm is certified again as a
-    whole, and the joint plans stay unless that passes.
+    whose pairs all stay at least twice their required distance apart (the
+    separation constraints are idle, so the joint problem is the singletons'
+    problem) alone, and keep the singletons of each group that are shorter in
+    total and certified with every other vehicle; the swarm is certified
+    again as a whole, and the joint plans stay unless that passes.
 
     Mutates ``groups`` (a kept group becomes its singletons). Returns ``(cp,
     pre, segm, cert)`` of the batch.
     """
     from ._swarm import _vehicle_ok
 
-    multi = [(b, g) for b, gs in enumerate(groups) for g in gs if len(g) > 1]
+    cert0 = current[3]
+    rs = np.asarray(prob.safety_radius)
+
+    def apart(b, g):  # no pair of the group comes within twice its distance
+        m = np.asarray(cert0.pair_margin[b])[np.ix_(g, g)]
+        need = rs[b, g][:, None] + rs[b, g][None, :]
+        return bool(np.all((m >= need) | np.eye(len(g), dtype=bool)))
+
+    # only groups whose separation never binds: elsewhere the vehicles do
+    # interact and their singletons would collide (a crossing crowd)
+    multi = [(b, g) for b, gs in enumerate(groups) for g in gs
+             if len(g) > 1 and apart(b, g)]
     if not multi:
         return current
     todo = [(b, np.array([i])) for b, g in multi for i in g if (b, (i,)) not in plans]
@@ -281,7 +294,6 @@ def _prefer_singletons(prob, groups, plans, plan, assemble, current, certify,
     cert2, t_compile, t_run = certify(cp2, pre2, segm2)
     spent["compile"] += t_compile
     spent["solve"] += t_run
-    cert0 = current[3]
     n = np.asarray(prob.agent_mask).shape[1]
     keep = {}
     for b, g in multi:
