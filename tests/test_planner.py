@@ -945,7 +945,10 @@ def test_joint_group_is_replaced_by_its_vehicles_alone_when_they_certify(
         vs = (veh("A", (0.0, 0.0), 30.0, (40.0, 40.0), 60.0),
               veh("B", (40.0, 0.0), 150.0, (0.0, 40.0), 120.0))
     opts = ScenarioOptions(equal_length=False, max_segments=1)
-    prob = stack_problems([Scenario("pair", 2, vs, (), opts)])
+    # a swarm with equal arrival beside it in the batch: planned whole and
+    # never compared with singletons (equal arrival couples its vehicles)
+    tied = Scenario("tied", 2, vs, (), ScenarioOptions(max_segments=1))
+    prob = stack_problems([Scenario("pair", 2, vs, (), opts), tied])
     label = _swarm._escalation_levels(PlanConfig(), 1)[0][0]
     calls = []
 
@@ -977,6 +980,9 @@ def test_joint_group_is_replaced_by_its_vehicles_alone_when_they_certify(
         for v in vs
         for c in [np.linalg.norm(np.subtract(v.goal.position, v.start.position))]
     ])
+    # the swarm with equal arrival keeps its joint plan whatever its vehicles do
+    tied_length = np.asarray(out["certificate"].length)[1, :2]
+    assert np.all(tied_length > 1.02 * alone), tied_length / alone
     if lateral:
         assert bool(out["certificate"].feasible[0])
         np.testing.assert_allclose(length, alone, rtol=1e-9)

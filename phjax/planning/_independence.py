@@ -281,15 +281,21 @@ def _prefer_singletons(prob, groups, plans, plan, assemble, current, certify,
 
     # only groups whose separation never binds: elsewhere the vehicles do
     # interact and their singletons would collide (a crossing crowd)
+    tied = np.asarray(prob.equal_length)  # equal arrival couples every vehicle
     multi = [(b, g) for b, gs in enumerate(groups) for g in gs
-             if len(g) > 1 and apart(b, g)]
+             if len(g) > 1 and not tied[b] and apart(b, g)]
     if not multi:
         return current
     todo = [(b, np.array([i])) for b, g in multi for i in g if (b, (i,)) not in plans]
     say(f"{len(multi)} joint group(s): their vehicles planned alone for comparison")
     if todo:
         plan(todo)
-    trial = [[np.array([i]) for g in gs for i in g] for gs in groups]
+    tried = {(b, tuple(g)) for b, g in multi}
+    trial = [  # the groups tried as their singletons, the others unchanged
+        [x for g in gs
+         for x in ([np.array([i]) for i in g] if (b, tuple(g)) in tried else [g])]
+        for b, gs in enumerate(groups)
+    ]
     cp2, pre2, segm2 = assemble(trial)
     cert2, t_compile, t_run = certify(cp2, pre2, segm2)
     spent["compile"] += t_compile
