@@ -43,8 +43,6 @@ def _new_axes(ax, projection=None):
 # A legend lists at most MAX_LEGEND_ENTRIES curves; a crowd's other curves are
 # drawn thin and grey under one entry, so the axes keep their size however many
 # vehicles (or pairs: n (n - 1) / 2) a scenario holds.
-
-
 def _highlighted(scores, limit: int = MAX_LEGEND_ENTRIES):
     """Which of the curves scored ``scores`` (smaller = closer to its bound) get
     their own colour and legend entry: all of them up to ``limit``, else the
