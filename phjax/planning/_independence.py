@@ -290,16 +290,22 @@ def _prefer_singletons(prob, groups, plans, plan, assemble, current, certify,
     say(f"{len(multi)} joint group(s): their vehicles planned alone for comparison")
     if todo:
         plan(todo)
-    tried = {(b, tuple(g)) for b, g in multi}
-    trial = [  # the groups tried as their singletons, the others unchanged
-        [x for g in gs
-         for x in ([np.array([i]) for i in g] if (b, tuple(g)) in tried else [g])]
-        for b, gs in enumerate(groups)
-    ]
-    cp2, pre2, segm2 = assemble(trial)
-    cert2, t_compile, t_run = certify(cp2, pre2, segm2)
-    spent["compile"] += t_compile
-    spent["solve"] += t_run
+    def split(chosen):  # the chosen groups as their singletons, the rest as is
+        return [
+            sorted([x for g in gs for x in (
+                [np.array([i]) for i in g] if (b, tuple(g)) in chosen else [g])],
+                key=lambda g: g[0])
+            for b, gs in enumerate(groups)
+        ]
+
+    def certified(gs):
+        cp, pre, segm = assemble(gs)
+        cert, t_compile, t_run = certify(cp, pre, segm)
+        spent["compile"] += t_compile
+        spent["solve"] += t_run
+        return cp, pre, segm, cert
+
+    cert2 = certified(split({(b, tuple(g)) for b, g in multi}))[3]
     n = np.asarray(prob.agent_mask).shape[1]
     keep = {}
     for b, g in multi:
@@ -310,27 +316,17 @@ def _prefer_singletons(prob, groups, plans, plan, assemble, current, certify,
         shorter = (np.sum(np.asarray(cert2.length[b])[g])
                    <= np.sum(np.asarray(cert0.length[b])[g]))
         if ok and shorter:
-            keep.setdefault(b, []).append(g)
+            keep[(b, tuple(g))] = g
     if not keep:
         return current
-    new = []
-    for b, gs in enumerate(groups):  # only the groups kept become singletons
-        kept = {tuple(g) for g in keep.get(b, [])}
-        new.append(sorted(
-            [np.array([i]) for g in gs if tuple(g) in kept for i in g]
-            + [g for g in gs if tuple(g) not in kept],
-            key=lambda g: g[0],
-        ))
-    cp3, pre3, segm3 = assemble(new)
-    cert3, t_compile, t_run = certify(cp3, pre3, segm3)
-    spent["compile"] += t_compile
-    spent["solve"] += t_run
-    for b in keep:  # a kept group's singletons beside a joint group that was
-        # not kept were not certified together above
-        if not bool(np.asarray(cert3.feasible[b])) and bool(
+    new = split(keep)  # only the groups kept become singletons
+    out = certified(new)
+    for b in {b for b, _ in keep}:  # a kept group's singletons beside a joint
+        # group that was not kept were not certified together above
+        if not bool(np.asarray(out[3].feasible[b])) and bool(
                 np.asarray(cert0.feasible[b])):
             return current
-    say(f"{sum(map(len, keep.values()))} joint group(s) replaced by their "
-        "vehicles planned alone (shorter, certified)")
+    say(f"{len(keep)} joint group(s) replaced by their vehicles planned alone "
+        "(shorter, certified)")
     groups[:] = new
-    return cp3, pre3, segm3, cert3
+    return out
