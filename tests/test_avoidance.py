@@ -246,6 +246,51 @@ def test_describe_obstacle_square_eqs_6_2_to_6_8():
     np.testing.assert_allclose(d2.hi, [0.0, 4.0], atol=1e-12)
 
 
+def test_3d_description_rises_past_an_unseen_top():
+    """With the default camera (tilted 30 deg down) a sphere at the flight
+    altitude shows only its lower part: its surface goes on past the image's
+    top edge, and the description then rises as far above the camera as its
+    lowest visible point lies below, plus the visible width, covering the
+    sphere's top, instead of a slab below the path. A low
+    box wholly inside the image is not cut, and keeps its visible extent."""
+    from phjax.avoidance._simulate import _boundary_points, _in_view
+    from phjax.planning import CameraConfig
+
+    cams = CameraConfig()
+    frame = jnp.array([[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])
+    eye = np.array([0.0, 0.0, 30.0])  # flying along +y at 30 m
+    sphere = Obstacle("sphere", center=(0.0, 10.0, 31.0), radius=5.0)
+    low = Obstacle("box", min=(-2.0, 40.0, 0.0), max=(2.0, 44.0, 2.0))
+    views = {}
+    for name, ob in (("sphere", sphere), ("low", low)):
+        pts, nrm = _boundary_points(ob, 3)
+        _, fov, above = map(np.asarray, _in_view(
+            cams.camera(), frame, np.radians(cams.tilt_deg), jnp.asarray(eye[None]),
+            jnp.asarray(pts)))
+        facing = (nrm * (eye - pts)).sum(-1) > 0
+        views[name] = (pts[fov[0] & facing], bool((above[0] & facing).any()))
+    seen, cut = views["sphere"]
+    assert len(seen) >= 2 and cut
+    assert seen[:, 2].max() < 30.0  # only the part below the path is in view
+    thin = describe_obstacle(jnp.asarray(seen), jnp.asarray(eye))
+    grown = describe_obstacle(jnp.asarray(seen), jnp.asarray(eye), open_above=True)
+    w = np.linalg.norm(np.subtract(*np.asarray(grown.extreme_points)[:, :2]))
+    assert float(thin.hi[2]) < 30.0  # the slab the old description gave
+    top = 60.0 - seen[:, 2].min() + w
+    np.testing.assert_allclose(float(grown.hi[2]), top, rtol=1e-12)
+    assert float(grown.hi[2]) >= 36.0 and float(grown.lo[2]) == float(thin.lo[2])
+    np.testing.assert_allclose(grown.center, 0.5 * (grown.lo + grown.hi))
+    seen, cut = views["low"]
+    assert len(seen) >= 2 and not cut
+    d = describe_obstacle(jnp.asarray(seen), jnp.asarray(eye), open_above=cut)
+    np.testing.assert_allclose([d.lo[2], d.hi[2]], [0.0, 2.0], atol=1e-12)
+    # planar descriptions have no vertical extent: the flag changes nothing
+    flat = jnp.array([[10.0, 17.0], [20.0, 17.0]])
+    a, b = (describe_obstacle(flat, jnp.array([14.0, 6.0]), open_above=f)
+            for f in (False, True))
+    np.testing.assert_array_equal(np.asarray(a.hi), np.asarray(b.hi))
+
+
 def test_avoidance_cost_gradient_matches_finite_differences():
     def cost(w):
         return avoidance_cost(w, START, GOAL, [BOX], LIMITS)

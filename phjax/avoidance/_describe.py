@@ -20,6 +20,16 @@ Planning uses the conservative axis-aligned box that contains the square (it is
 the square itself when the view is axis-aligned) or, on request, the enclosing
 ball; later views grow the description (thesis fig 6.18) by the union of boxes.
 
+In 3D the camera sees only what lies inside its image: a pop-up whose surface
+goes on past the image's top edge (``open_above``: the usual case with the
+default downward tilt for an obstacle at or above the flight altitude) has an
+unseen top. Its description is then assumed to rise above the camera as far
+as its lowest visible point lies below it, plus the visible width ``w`` (the
+depth the thesis' square assumes): top ``2 z_c - z_lo + w`` or the highest
+visible point if higher, instead of stopping at the highest visible point,
+which would describe a sphere at the flight altitude as a thin slab below the
+path.
+
 Axis names: ``point`` (visible points), ``dim``.
 """
 
@@ -97,7 +107,9 @@ class ObstacleDescription:
         raise ValueError(f"`model` must be 'box' or 'ball', got {model!r}")
 
 
-def describe_obstacle(points, viewer, *, mask=None) -> ObstacleDescription:
+def describe_obstacle(
+    points, viewer, *, mask=None, open_above=False
+) -> ObstacleDescription:
     """Describe an obstacle from its visible points (thesis eqs 6.2–6.13).
 
     The extreme visible points are the pair of visible points with the largest
@@ -108,6 +120,9 @@ def describe_obstacle(points, viewer, *, mask=None) -> ObstacleDescription:
         points: ``(N, dim)`` visible points of the obstacle [m] (measured).
         viewer: ``(dim,)`` camera centre [m].
         mask: optional ``(N,)`` bool, which points were visible (default all).
+        open_above: 3D: the obstacle touches the image's top edge (its top is
+            not seen); the description then rises to ``2 z_c - z_lo + w``
+            (module docstring). Ignored in 2D.
 
     Returns:
         :class:`ObstacleDescription`; ``valid`` False with fewer than 2 visible
@@ -142,11 +157,11 @@ def describe_obstacle(points, viewer, *, mask=None) -> ObstacleDescription:
         raise ValueError(
             f"`mask` must have shape {points.shape[:1]}, got {tuple(m.shape)}"
         )
-    return _describe(points, viewer, m)
+    return _describe(points, viewer, m, jnp.asarray(open_above, dtype=bool))
 
 
 @jax.jit
-def _describe(points, viewer, mask) -> ObstacleDescription:
+def _describe(points, viewer, mask, open_above) -> ObstacleDescription:
     dtype = points.dtype
     rel = points[:, :2] - viewer[:2]
     n_vis = jnp.sum(mask)
@@ -172,6 +187,8 @@ def _describe(points, viewer, mask) -> ObstacleDescription:
     if points.shape[-1] == 3:
         z = jnp.where(mask, points[:, 2], jnp.nan)
         zlo, zhi = jnp.nanmin(z), jnp.nanmax(z)
+        top = 2.0 * viewer[2] - zlo + w  # the visible part mirrored, plus w
+        zhi = jnp.where(open_above, jnp.maximum(zhi, top), zhi)
         lo = jnp.concatenate([lo2, zlo[None]])
         hi = jnp.concatenate([hi2, zhi[None]])
         center = 0.5 * (lo + hi)

@@ -179,12 +179,22 @@ def _frames_at(curves, mask, k, t):
 
 @jax.jit
 def _in_view(camera, frames, tilt, centres, points):
-    """Camera poses ``(T, 3, 3)`` and the field-of-view test ``(T, P)`` of
-    ``points`` ``(P, 3)`` from ``centres`` ``(T, 3)``."""
-    from .. import camera_pose_from_frame, in_field_of_view
+    """Camera poses ``(T, 3, 3)``, the field-of-view test ``(T, P)`` of
+    ``points`` ``(P, 3)`` from ``centres`` ``(T, 3)``, and which points lie
+    above the image's top edge (in front, within the image's width and the
+    range, ``v < 0``): an obstacle with such points touches the top of the
+    image, so its top is not seen."""
+    from .. import camera_pose_from_frame, in_field_of_view, project
 
     R = camera_pose_from_frame(frames, tilt)
-    return R, in_field_of_view(camera, R[:, None], centres[:, None], points[None])
+    Rb, cb, pb = R[:, None], centres[:, None], points[None]
+    uv, _, front = project(camera, Rb, cb, pb)
+    u, v = uv[..., 0], uv[..., 1]
+    rmax = camera.max_range.astype(points.dtype)
+    dist = jnp.linalg.norm(pb - cb, axis=-1)
+    in_range = jnp.where(jnp.isfinite(rmax), dist <= rmax, True)
+    above = front & (u >= 0) & (u <= camera.width) & (v < 0) & in_range
+    return R, in_field_of_view(camera, Rb, cb, pb), above
 
 
 @jax.jit
@@ -545,11 +555,13 @@ def simulate_flight(
         for i in range(n):
             c, fr = chains[i].frames(np.minimum(times, arrival(i)))
             for j, (pts, nrm) in enumerate(bpts):
-                R, fov = map(np.asarray, _in_view(camera, fr, tilt, c, pts))
+                R, fov, above = map(np.asarray, _in_view(camera, fr, tilt, c, pts))
                 facing = np.einsum("pd,tpd->tp", nrm, c[:, None] - pts[None]) > 0
                 active = times >= popups[j].appears_at_s
                 flying = times <= arrival(i)
                 vis = fov & facing & active[:, None] & flying[:, None]
+                # its surface goes on past the image's top edge: top not seen
+                cut = (above & facing & active[:, None]).any(-1)
                 if j in described:
                     lo, hi = described[j]
                     p2 = pts[:, :dim]
@@ -558,7 +570,7 @@ def simulate_flight(
                     seen[:, i, j] = new.sum(-1) >= 1
                 else:
                     seen[:, i, j] = vis.sum(-1) >= 2
-                vis_all[i, j] = (vis, c, R)
+                vis_all[i, j] = (vis, c, R, cut)
         hit = np.flatnonzero(seen[:n_t].any(axis=(1, 2)))
         if hit.size == 0:
             break
@@ -570,7 +582,7 @@ def simulate_flight(
                 continue
             first = int(np.flatnonzero(seen[k, :, j])[0])
             pts = bpts[j][0]
-            vis0, c0, R0 = vis_all[first, j]
+            vis0, c0, R0, cut0 = vis_all[first, j]
             mask = vis0[k]
             truth = pts[mask]
             # single view: isotropic noise gps + range * pixel / f
@@ -604,7 +616,8 @@ def simulate_flight(
                 est = est[:, :2]
             from ._describe import describe_obstacle
 
-            desc = describe_obstacle(jnp.asarray(est), jnp.asarray(c0[k][:dim]))
+            desc = describe_obstacle(jnp.asarray(est), jnp.asarray(c0[k][:dim]),
+                                     open_above=bool(cut0[k]) and dim == 3)
             lo, hi = np.asarray(desc.lo), np.asarray(desc.hi)
             if j in described:
                 lo = np.minimum(lo, described[j][0])
