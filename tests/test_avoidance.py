@@ -26,7 +26,7 @@ from phjax.avoidance import (
     simulate_flight,
     split_segment,
 )
-from phjax.planning import ScenarioError, parse_cameras
+from phjax.planning import Scenario, ScenarioError, parse_cameras
 
 pytestmark = pytest.mark.xdist_group("avoidance")
 
@@ -361,6 +361,32 @@ def test_popup_outside_every_view_is_never_detected():
     res = simulate_flight(sc2, initial="hermite")
     assert not any(e["kind"] == "detected" for e in res.events)
     assert not res.replans
+
+
+def test_3d_obstacle_camera_looks_where_the_vehicle_goes_unless_tilted():
+    """A 3D flight at 30 m passes a balloon at its altitude 8 m to the side
+    (no conflict, so no replan). The default obstacle camera, level, sees it
+    well ahead; the same camera tilted 30 deg down (the tracking default, given
+    as ``tilt_deg``) never does: the balloon stays above its image's top edge
+    until it is too far to the side."""
+    sc = Scenario.from_dict({
+        "name": "balloon", "dimension": 3,
+        "defaults": {"max_curvature": 0.2, "max_torsion": 0.5, "speed": 10.0,
+                     "safety_radius": 1.0},
+        "vehicles": [{"name": "U", "start": {"position": [0, 0, 30],
+                                             "heading_deg": 90},
+                      "goal": {"position": [0, 100, 30], "heading_deg": 90}}],
+        "popups": [{"kind": "sphere", "center": [8, 60, 30], "radius": 2}],
+    })
+    seen = simulate_flight(sc, initial="hermite")
+    first = [e for e in seen.events if e["kind"] == "detected"]
+    assert first and first[0]["time_s"] <= 3.0 and not seen.replans
+    lo, hi = first[0]["lo"], first[0]["hi"]
+    assert lo[2] <= 29.0 and hi[2] >= 31.0  # its middle is in view
+    d = sc.to_dict()
+    d["cameras"] = {"tilt_deg": 30.0}
+    tilted = simulate_flight(Scenario.from_dict(d), initial="hermite")
+    assert not any(e["kind"] == "detected" for e in tilted.events)
 
 
 @pytest.mark.parametrize(

@@ -24,7 +24,11 @@ samples with the Lipschitz gap). Otherwise the arrival-time spread is reported
 with the reason.
 
 2D scenarios fly at altitude 0; pop-ups are vertical prisms and the camera is
-level (tilt 0). The time loop runs over events (detections and replans) on the
+level (tilt 0). In 3D the camera is tilted by ``[cameras] tilt_deg`` when the
+scenario gives it and is otherwise level too: an obstacle camera looks where
+the vehicle goes (the 30° default of ``[cameras]`` looks down at a ground
+target, and sees an obstacle at the flight altitude only when it is close and
+only its lower part). The time loop runs over events (detections and replans) on the
 host; each search for the next view is one vectorised evaluation over all
 acquisition times, vehicles and boundary points.
 """
@@ -313,9 +317,13 @@ def _boundary_points(ob, dim):
             a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
             n = np.stack([np.cos(a), np.sin(a), 0 * a], -1)
             return np.concatenate([c, [0.0]]) + r * n, n
-        g = np.stack(np.meshgrid([-1, 0, 1], [-1, 0, 1], [-1, 0, 1]), -1).reshape(-1, 3)
-        g = g[np.any(g != 0, -1)].astype(float)
-        n = g / np.linalg.norm(g, axis=-1, keepdims=True)
+        # a Fibonacci lattice of 128 directions (spacing ~0.3 r): the visible
+        # cap's extremes come near the silhouette a camera would see
+        k = np.arange(128) + 0.5
+        z = 1.0 - 2.0 * k / 128
+        a = np.pi * (1.0 + np.sqrt(5.0)) * k
+        rho = np.sqrt(1.0 - z**2)
+        n = np.stack([rho * np.cos(a), rho * np.sin(a), z], -1)
         return c + r * n, n
     lo, hi = np.asarray(ob.min), np.asarray(ob.max)
     if dim == 2:
@@ -516,7 +524,9 @@ def simulate_flight(
     ]
     flown = [[] for _ in range(n)]
     camera = cams.camera()
-    tilt = 0.0 if dim == 2 else math.radians(cams.tilt_deg)
+    raw_cams = scenario.sections.get("cameras") or {}
+    tilt_deg = cams.tilt_deg if "tilt_deg" in raw_cams else 0.0  # module docstring
+    tilt = 0.0 if dim == 2 else math.radians(tilt_deg)
     sigma_b = cams.pixel_noise / cams.focal_px
     known = [ob for ob in scenario.obstacles]
     described: dict[int, tuple[np.ndarray, np.ndarray]] = dict(prior)

@@ -8,6 +8,7 @@ Read by pop-up avoidance and target tracking. Every key is optional::
     fov_deg = 60.0          # horizontal field of view [deg] (or focal_px)
     focal_px = 1108.5       # focal length [px], fx = fy (or fov_deg)
     tilt_deg = 30.0         # optical axis below the direction of motion [deg]
+                            # (3D pop-up avoidance: 0, level, unless given)
     range_m = 80.0          # detection range [m]
     z_min = 0.1             # nearest depth along the optical axis [m]
     interval_s = 0.5        # acquisition interval [s]
