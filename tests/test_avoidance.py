@@ -426,6 +426,8 @@ def test_bad_popups_get_one_line_messages(entry, match):
         ({"frame": "body"}, r"cameras\.frame: expected 'rmf' or 'frenet'"),
         ({"zoom": 2}, r"cameras\.zoom: unknown key"),
         ({"interval_s": "fast"}, r"cameras\.interval_s: expected a number"),
+        # every acquisition instant is simulated: 1e-9 s asked for 75 GiB
+        ({"interval_s": 1e-9}, r"cameras\.interval_s: must lie in \[0\.001, 3600\]"),
     ],
 )
 def test_bad_cameras_get_one_line_messages(entry, match):

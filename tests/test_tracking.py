@@ -430,6 +430,8 @@ BAD = [
     ("target", None, "speed", "target.speed: missing required key"),
     ("tracking", {"duration_s": 0}, None, "tracking.duration_s: must be positive"),
     ("tracking", {"interval_s": 500.0}, None, "tracking.interval_s: must not exceed"),
+    ("tracking", {"duration_s": 1e9}, None,  # 2e9 acquisitions: memory
+     "tracking.duration_s: duration_s / interval_s must be at most 100000"),
     ("tracking", {"settle_s": 500.0}, None, "tracking.settle_s: must be less"),
     ("tracking", {"comm_range_m": "far"}, None, "tracking.comm_range_m: expected a"),
     ("tracking", {"seed": -1}, None, "tracking.seed: must be at least 0"),

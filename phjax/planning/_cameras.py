@@ -11,7 +11,7 @@ Read by pop-up avoidance and target tracking. Every key is optional::
                             # (3D pop-up avoidance: 0, level, unless given)
     range_m = 80.0          # detection range [m]
     z_min = 0.1             # nearest depth along the optical axis [m]
-    interval_s = 0.5        # acquisition interval [s]
+    interval_s = 0.5        # acquisition interval [s], 0.001 to 3600
     pixel_noise = 1.0       # pixel noise, standard deviation [px]
     gps_noise = 0.5         # GPS position noise, standard deviation per axis [m]
     frame = "rmf"           # "rmf" (rotation-minimising) or "frenet"
@@ -124,6 +124,10 @@ def parse_cameras(data: Mapping | None, *, source: str = "<dict>") -> CameraConf
             if v < 0:
                 ctx.fail(f"cameras.{key}", f"must be >= 0, got {data[key]!r}")
             kw[key] = v
+    if "interval_s" in kw and not 1e-3 <= kw["interval_s"] <= 3600.0:
+        # the simulations step through every acquisition instant
+        ctx.fail("cameras.interval_s",
+                 f"must lie in [0.001, 3600] s, got {data['interval_s']!r}")
     if "tilt_deg" in data:
         v = ctx.number("cameras.tilt_deg", data["tilt_deg"])
         if not -90.0 <= v <= 90.0:

@@ -15,7 +15,7 @@
                                               # (absent: unknown domain)
 
     [tracking]
-    duration_s = 120.0        # mission length [s]
+    duration_s = 120.0        # mission length [s] (at most 100,000 intervals)
     interval_s = 0.5          # acquisition interval [s] (default: [cameras])
     comm_range_m = 400.0      # communication range R_c [m]
     ground_z = 0.0            # flat ground height [m]
@@ -51,6 +51,9 @@ __all__ = ["TrackingConfig", "check_start_curvature", "parse_tracking",
 
 _TARGET_KEYS = ("model", "start", "heading_deg", "speed", "turn_rate_deg",
                 "switch_rate", "waypoints", "loop", "domain")
+#: Most acquisitions a tracking run simulates (``duration_s / interval_s``).
+MAX_STEPS = 100_000
+
 _TRACKING_KEYS = ("duration_s", "interval_s", "comm_range_m", "ground_z", "accel_psd",
                   "init_sigma_m", "init_velocity_sigma", "settle_s", "converge_m",
                   "converge_window_s", "standoff_m", "seed", "failures")
@@ -172,6 +175,9 @@ def parse_tracking(scenario: Scenario) -> TrackingConfig:
                  f"got {kw['interval_s']!r}")
     if kw.get("settle_s", 0.0) >= duration:
         ctx.fail("tracking.settle_s", f"must be less than duration_s = {duration!r}")
+    if duration / kw["interval_s"] > MAX_STEPS:  # every acquisition is simulated
+        ctx.fail("tracking.duration_s", f"duration_s / interval_s must be at most "
+                 f"{MAX_STEPS} acquisitions, got {duration / kw['interval_s']:.6g}")
     if "seed" in data:
         kw["seed"] = ctx.integer("tracking.seed", data["seed"], minimum=0,
                                  maximum=2**31 - 1)
