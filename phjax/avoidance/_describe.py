@@ -21,9 +21,9 @@ the square itself when the view is axis-aligned) or, on request, the enclosing
 ball; later views grow the description (thesis fig 6.18) by the union of boxes.
 
 In 3D the camera sees only what lies inside its image: a pop-up whose surface
-goes on past the image's top edge (``open_above``: the usual case with the
-default downward tilt for an obstacle at or above the flight altitude) has an
-unseen top. Its description is then assumed to rise above the camera as far
+goes on past the image's top edge (``open_above``: with a camera tilted down,
+the usual case for an obstacle at or above the flight altitude) has an unseen
+top. Its description is then assumed to rise above the camera as far
 as its lowest visible point lies below it, plus the visible width ``w`` (the
 depth the thesis' square assumes): top ``2 z_c - z_lo + w`` or the highest
 visible point if higher, instead of stopping at the highest visible point,

@@ -28,9 +28,9 @@ level (tilt 0). In 3D the camera is tilted by ``[cameras] tilt_deg`` when the
 scenario gives it and is otherwise level too: an obstacle camera looks where
 the vehicle goes (the 30° default of ``[cameras]`` looks down at a ground
 target, and sees an obstacle at the flight altitude only when it is close and
-only its lower part). The time loop runs over events (detections and replans) on the
-host; each search for the next view is one vectorised evaluation over all
-acquisition times, vehicles and boundary points.
+only its lower part). The time loop runs over events (detections and
+replans) on the host; each search for the next view is one vectorised
+evaluation over all acquisition times, vehicles and boundary points.
 """
 
 from __future__ import annotations
