@@ -264,7 +264,7 @@ def test_3d_description_rises_past_an_unseen_top():
     views = {}
     for name, ob in (("sphere", sphere), ("low", low)):
         pts, nrm = _boundary_points(ob, 3)
-        _, fov, above = map(np.asarray, _in_view(
+        _, fov, above, _ = map(np.asarray, _in_view(
             cams.camera(), frame, np.radians(cams.tilt_deg), jnp.asarray(eye[None]),
             jnp.asarray(pts)))
         facing = (nrm * (eye - pts)).sum(-1) > 0
@@ -284,10 +284,27 @@ def test_3d_description_rises_past_an_unseen_top():
     assert len(seen) >= 2 and not cut
     d = describe_obstacle(jnp.asarray(seen), jnp.asarray(eye), open_above=cut)
     np.testing.assert_allclose([d.lo[2], d.hi[2]], [0.0, 2.0], atol=1e-12)
+    # a level camera 20 m before a 60 m tall wall sees a band of it: the
+    # surface goes on past both edges, and the description reaches the band
+    # mirrored about the camera, plus the width, both ways
+    wall = Obstacle("box", min=(-10.0, 20.0, 0.0), max=(10.0, 22.0, 60.0))
+    pts, nrm = _boundary_points(wall, 3)
+    _, fov, above, below = map(np.asarray, _in_view(
+        cams.camera(), frame, 0.0, jnp.asarray(eye[None]), jnp.asarray(pts)))
+    facing = (nrm * (eye - pts)).sum(-1) > 0
+    seen = pts[fov[0] & facing]
+    assert (above[0] & facing).any() and (below[0] & facing).any()
+    d = describe_obstacle(jnp.asarray(seen), jnp.asarray(eye), open_above=True,
+                          open_below=True)
+    w = np.linalg.norm(np.subtract(*np.asarray(d.extreme_points)[:, :2]))
+    zlo, zhi = seen[:, 2].min(), seen[:, 2].max()
+    np.testing.assert_allclose([d.lo[2], d.hi[2]],
+                               [60.0 - zhi - w, 60.0 - zlo + w], rtol=1e-12)
+    assert d.lo[2] < zlo and d.hi[2] > zhi
     # planar descriptions have no vertical extent: the flag changes nothing
     flat = jnp.array([[10.0, 17.0], [20.0, 17.0]])
-    a, b = (describe_obstacle(flat, jnp.array([14.0, 6.0]), open_above=f)
-            for f in (False, True))
+    a, b = (describe_obstacle(flat, jnp.array([14.0, 6.0]), open_above=f,
+                              open_below=f) for f in (False, True))
     np.testing.assert_array_equal(np.asarray(a.hi), np.asarray(b.hi))
 
 

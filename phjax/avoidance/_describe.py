@@ -28,7 +28,9 @@ as its lowest visible point lies below it, plus the visible width ``w`` (the
 depth the thesis' square assumes): top ``2 z_c - z_lo + w`` or the highest
 visible point if higher, instead of stopping at the highest visible point,
 which would describe a sphere at the flight altitude as a thin slab below the
-path.
+path. Past the bottom edge (``open_below``: a tall wall or tower seen by a
+level camera) the same holds downwards: bottom ``2 z_c - z_hi - w``. A
+planner then never climbs over or dives under a part it did not see.
 
 Axis names: ``point`` (visible points), ``dim``.
 """
@@ -108,7 +110,7 @@ class ObstacleDescription:
 
 
 def describe_obstacle(
-    points, viewer, *, mask=None, open_above=False
+    points, viewer, *, mask=None, open_above=False, open_below=False
 ) -> ObstacleDescription:
     """Describe an obstacle from its visible points (thesis eqs 6.2–6.13).
 
@@ -123,6 +125,8 @@ def describe_obstacle(
         open_above: 3D: the obstacle touches the image's top edge (its top is
             not seen); the description then rises to ``2 z_c - z_lo + w``
             (module docstring). Ignored in 2D.
+        open_below: 3D: it touches the image's bottom edge; the description
+            then reaches down to ``2 z_c - z_hi - w``. Ignored in 2D.
 
     Returns:
         :class:`ObstacleDescription`; ``valid`` False with fewer than 2 visible
@@ -157,11 +161,12 @@ def describe_obstacle(
         raise ValueError(
             f"`mask` must have shape {points.shape[:1]}, got {tuple(m.shape)}"
         )
-    return _describe(points, viewer, m, jnp.asarray(open_above, dtype=bool))
+    return _describe(points, viewer, m, jnp.asarray(open_above, dtype=bool),
+                     jnp.asarray(open_below, dtype=bool))
 
 
 @jax.jit
-def _describe(points, viewer, mask, open_above) -> ObstacleDescription:
+def _describe(points, viewer, mask, open_above, open_below) -> ObstacleDescription:
     dtype = points.dtype
     rel = points[:, :2] - viewer[:2]
     n_vis = jnp.sum(mask)
@@ -187,8 +192,10 @@ def _describe(points, viewer, mask, open_above) -> ObstacleDescription:
     if points.shape[-1] == 3:
         z = jnp.where(mask, points[:, 2], jnp.nan)
         zlo, zhi = jnp.nanmin(z), jnp.nanmax(z)
-        top = 2.0 * viewer[2] - zlo + w  # the visible part mirrored, plus w
-        zhi = jnp.where(open_above, jnp.maximum(zhi, top), zhi)
+        # the visible part mirrored about the camera's altitude, plus w
+        top, bottom = 2.0 * viewer[2] - zlo + w, 2.0 * viewer[2] - zhi - w
+        zlo, zhi = (jnp.where(open_below, jnp.minimum(zlo, bottom), zlo),
+                    jnp.where(open_above, jnp.maximum(zhi, top), zhi))
         lo = jnp.concatenate([lo2, zlo[None]])
         hi = jnp.concatenate([hi2, zhi[None]])
         center = 0.5 * (lo + hi)

@@ -185,9 +185,10 @@ def _frames_at(curves, mask, k, t):
 def _in_view(camera, frames, tilt, centres, points):
     """Camera poses ``(T, 3, 3)``, the field-of-view test ``(T, P)`` of
     ``points`` ``(P, 3)`` from ``centres`` ``(T, 3)``, and which points lie
-    above the image's top edge (in front, within the image's width and the
-    range, ``v < 0``): an obstacle with such points touches the top of the
-    image, so its top is not seen."""
+    past the image's top and bottom edges (in front, within the image's width
+    and the range, ``v < 0`` / ``v > H``), each ``(T, P)``: an obstacle with
+    such points touches the top (bottom) of the image, so its top (bottom) is
+    not seen."""
     from .. import camera_pose_from_frame, in_field_of_view, project
 
     R = camera_pose_from_frame(frames, tilt)
@@ -197,8 +198,9 @@ def _in_view(camera, frames, tilt, centres, points):
     rmax = camera.max_range.astype(points.dtype)
     dist = jnp.linalg.norm(pb - cb, axis=-1)
     in_range = jnp.where(jnp.isfinite(rmax), dist <= rmax, True)
-    above = front & (u >= 0) & (u <= camera.width) & (v < 0) & in_range
-    return R, in_field_of_view(camera, Rb, cb, pb), above
+    beside = front & (u >= 0) & (u <= camera.width) & in_range
+    fov = in_field_of_view(camera, Rb, cb, pb)
+    return R, fov, beside & (v < 0), beside & (v > camera.height)
 
 
 @jax.jit
@@ -343,12 +345,22 @@ def _boundary_points(ob, dim):
         n = np.concatenate(nrm)
         z = np.zeros((len(p), 1))
         return np.concatenate([p, z], -1), np.concatenate([n, z], -1)
-    g = np.stack(np.meshgrid([0, 0.5, 1], [0, 0.5, 1], [0, 0.5, 1]), -1).reshape(-1, 3)
-    g = g[np.any((g == 0) | (g == 1), -1)]
-    p = lo + g * (hi - lo)
-    n = np.where(g == 0, -1.0, np.where(g == 1, 1.0, 0.0))
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    return p, n
+    # a 5 x 5 grid on each face with the face's normal (edges and corners on
+    # every face they bound): a face seen head-on is seen to its edges
+    u = np.linspace(0.0, 1.0, 5)
+    a, b = (x.ravel() for x in np.meshgrid(u, u))
+    pts, nrm = [], []
+    for axis in range(3):
+        others = [k for k in range(3) if k != axis]
+        for side in (0.0, 1.0):
+            g = np.zeros((a.size, 3))
+            g[:, axis] = side
+            g[:, others[0]], g[:, others[1]] = a, b
+            nn = np.zeros((a.size, 3))
+            nn[:, axis] = 2.0 * side - 1.0
+            pts.append(lo + g * (hi - lo))
+            nrm.append(nn)
+    return np.concatenate(pts), np.concatenate(nrm)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -565,13 +577,17 @@ def simulate_flight(
         for i in range(n):
             c, fr = chains[i].frames(np.minimum(times, arrival(i)))
             for j, (pts, nrm) in enumerate(bpts):
-                R, fov, above = map(np.asarray, _in_view(camera, fr, tilt, c, pts))
+                R, fov, above, below = map(
+                    np.asarray, _in_view(camera, fr, tilt, c, pts)
+                )
                 facing = np.einsum("pd,tpd->tp", nrm, c[:, None] - pts[None]) > 0
                 active = times >= popups[j].appears_at_s
                 flying = times <= arrival(i)
                 vis = fov & facing & active[:, None] & flying[:, None]
-                # its surface goes on past the image's top edge: top not seen
-                cut = (above & facing & active[:, None]).any(-1)
+                # its surface goes on past the image's top (bottom) edge: its
+                # top (bottom) is not seen
+                on = facing & active[:, None]
+                cut = np.stack([(above & on).any(-1), (below & on).any(-1)], -1)
                 if j in described:
                     lo, hi = described[j]
                     p2 = pts[:, :dim]
@@ -627,7 +643,8 @@ def simulate_flight(
             from ._describe import describe_obstacle
 
             desc = describe_obstacle(jnp.asarray(est), jnp.asarray(c0[k][:dim]),
-                                     open_above=bool(cut0[k]) and dim == 3)
+                                     open_above=bool(cut0[k, 0]) and dim == 3,
+                                     open_below=bool(cut0[k, 1]) and dim == 3)
             lo, hi = np.asarray(desc.lo), np.asarray(desc.hi)
             if j in described:
                 lo = np.minimum(lo, described[j][0])
