@@ -452,6 +452,13 @@ def test_bad_cameras_get_one_line_messages(entry, match):
         parse_cameras(entry, source="s.toml")
 
 
+def test_unlimited_camera_range_is_toml_inf():
+    assert parse_cameras({"range_m": float("inf")}).camera().max_range == np.inf
+    for bad in (-np.inf, np.nan):
+        with pytest.raises(ScenarioError, match=r"cameras\.range_m: must be finite"):
+            parse_cameras({"range_m": bad}, source="s.toml")
+
+
 def test_cli_writes_result_and_exit_codes(tmp_path, flight, capsys):
     from phjax.cli import main
 

@@ -9,7 +9,7 @@ Read by pop-up avoidance and target tracking. Every key is optional::
     focal_px = 1108.5       # focal length [px], fx = fy (or fov_deg)
     tilt_deg = 30.0         # optical axis below the direction of motion [deg]
                             # (3D pop-up avoidance: 0, level, unless given)
-    range_m = 80.0          # detection range [m]
+    range_m = 80.0          # detection range [m] (inf: unlimited)
     z_min = 0.1             # nearest depth along the optical axis [m]
     interval_s = 0.5        # acquisition interval [s], 0.001 to 3600
     pixel_noise = 1.0       # pixel noise, standard deviation [px]
@@ -117,6 +117,9 @@ def parse_cameras(data: Mapping | None, *, source: str = "<dict>") -> CameraConf
     kw = {}
     for key in ("width", "height", "focal_px", "range_m", "z_min", "interval_s"):
         if key in data:
+            if key == "range_m" and data[key] == math.inf:
+                kw[key] = math.inf  # TOML's inf: unlimited range
+                continue
             kw[key] = ctx.number(f"cameras.{key}", data[key], positive=True)
     for key in ("pixel_noise", "gps_noise"):
         if key in data:
