@@ -246,13 +246,15 @@ def test_describe_obstacle_square_eqs_6_2_to_6_8():
     np.testing.assert_allclose(d2.hi, [0.0, 4.0], atol=1e-12)
 
 
-def test_3d_description_rises_past_an_unseen_top():
-    """With the default camera (tilted 30 deg down) a sphere at the flight
-    altitude shows only its lower part: its surface goes on past the image's
-    top edge, and the description then rises as far above the camera as its
-    lowest visible point lies below, plus the visible width, covering the
-    sphere's top, instead of a slab below the path. A low
-    box wholly inside the image is not cut, and keeps its visible extent."""
+def test_3d_description_reaches_past_an_unseen_top_and_bottom():
+    """With a camera tilted 30 deg down (``CameraConfig``'s default) a sphere
+    at the flight altitude shows only its lower part: its surface goes on past
+    the image's top edge, and the description then rises as far above the
+    camera as its lowest visible point lies below, plus the visible width,
+    covering the sphere's top, instead of a slab below the path. A low box
+    wholly inside the image is not cut, and keeps its visible extent; a tall
+    wall before a level camera runs past both edges, and its description
+    reaches past both."""
     from phjax.avoidance._simulate import _boundary_points, _in_view
     from phjax.planning import CameraConfig
 
