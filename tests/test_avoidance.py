@@ -725,10 +725,12 @@ def test_float64_recheck_of_single_precision_results(gradient_result):
     assert "G2" in _float64_recheck(gradient_result, bent, [BOX], LIMITS)
 
 
-def test_3d_figure_draws_each_box_band_where_the_path_crosses_it(tmp_path):
+def test_3d_figure_draws_each_obstacle_band_where_the_path_crosses_it(tmp_path):
     # a straight 3D leg at 10 m along y over a pop-up cube whose footprint spans
     # y in [17, 23]: the altitude panel's band covers distances 17..23 and the
-    # cube's heights 7..13 (the figure is independent of the replanner)
+    # cube's heights 7..13; a known sphere of radius 2 centred at (0, 30, 12):
+    # distances 28..32, heights 10..14 (the figure is independent of the
+    # replanner)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -748,12 +750,15 @@ def test_3d_figure_draws_each_box_band_where_the_path_crosses_it(tmp_path):
     sc = builtin_scenario("avoid-3d")
     pop = parse_popups(sc.sections["popups"], 3)
     fig, ax = plt.subplots()
-    _altitude_profiles(ax, res, pop, [], jnp.linspace(0.0, 1.0, 2001))
-    (band,) = ax.collections
-    (x0, y0), (x1, y1) = band.get_paths()[0].get_extents().get_points()
+    ball = Obstacle("sphere", center=(0.0, 30.0, 12.0), radius=2.0)
+    _altitude_profiles(ax, res, pop, [ball], jnp.linspace(0.0, 1.0, 2001))
+    band, disc = ax.collections
+    for art, (a, b), (lo, hi) in ((band, (17.0, 23.0), (7.0, 13.0)),
+                                  (disc, (28.0, 32.0), (10.0, 14.0))):
+        (x0, y0), (x1, y1) = art.get_paths()[0].get_extents().get_points()
+        assert abs(x0 - a) < 0.05 and abs(x1 - b) < 0.05
+        assert (y0, y1) == (lo, hi)
     plt.close(fig)
-    assert abs(x0 - 17.0) < 0.05 and abs(x1 - 23.0) < 0.05
-    assert (y0, y1) == (7.0, 13.0)
     save_figures(sc, res, str(tmp_path))
     assert (tmp_path / "paths.png").stat().st_size > 10_000
 

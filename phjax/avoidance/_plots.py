@@ -36,19 +36,17 @@ def save_figures(scenario, res, out, *, gif=False):
                                        gridspec_kw={"width_ratios": [1, 1.4]})
     else:
         fig, ax = plt.subplots(figsize=(6, 6))
-    for ob in scenario.obstacles:
-        if not ob.is_ball:
-            _box(ax, ob.min, ob.max, color="0.5", alpha=0.6)
-    for p in popups:
-        ob = p.obstacle
+    shapes = [(ob, "0.5", 0.6, "known obstacle") for ob in scenario.obstacles]
+    shapes += [(p.obstacle, "tab:red", 0.4, "pop-up") for p in popups]
+    named = set()
+    for ob, colour, alpha, kind in shapes:
+        label = None if kind in named else kind
+        named.add(kind)
         if ob.is_ball:
-            ax.add_patch(
-                matplotlib.patches.Circle(
-                    ob.center[:2], ob.radius, color="tab:red", alpha=0.4
-                )
-            )
+            ax.add_patch(matplotlib.patches.Circle(
+                ob.center[:2], ob.radius, color=colour, alpha=alpha, label=label))
         else:
-            _box(ax, ob.min, ob.max, color="tab:red", alpha=0.4, label="pop-up")
+            _box(ax, ob.min, ob.max, color=colour, alpha=alpha, label=label)
     for e in res.events:
         if e["kind"] == "detected":
             _box(ax, e["lo"], e["hi"], fill=False, ls="--", ec="k")
@@ -102,27 +100,32 @@ def save_figures(scenario, res, out, *, gif=False):
 
 
 def _altitude_profiles(ax, res, popups, known, t):
-    """Altitude against distance flown; each box's height band (pop-ups red,
-    known grey) over the stretch where the path is above or below its footprint."""
+    """Altitude against distance flown; each obstacle's height band (pop-ups
+    red, known grey; a sphere's from its bottom to its top) over the stretch
+    where the path is above or below its footprint (a ball's: its disc)."""
     from .. import evaluate
     from .._io import capped_legend
 
-    boxes = [(np.asarray(ob.min), np.asarray(ob.max), colour)
-             for ob, colour in [(p.obstacle, "tab:red") for p in popups]
-             + [(o, "0.5") for o in known] if not ob.is_ball]
+    obstacles = [(p.obstacle, "tab:red") for p in popups] + [(o, "0.5") for o in known]
     for k, (name, path) in enumerate(zip(res.names, res.flown, strict=False)):
         pts = np.asarray(evaluate(path, t)).reshape(-1, 3)
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0),
                                                             axis=1))])
         line = ax.plot(s, pts[:, 2], label=name)[0]
-        for lo, hi, colour in boxes:
-            over = np.all((pts[:, :2] >= lo[:2]) & (pts[:, :2] <= hi[:2]), axis=1)
+        for ob, colour in obstacles:
+            if ob.is_ball:
+                c = np.asarray(ob.center)
+                over = np.linalg.norm(pts[:, :2] - c[:2], axis=1) <= ob.radius
+                lo, hi = c - ob.radius, c + ob.radius
+            else:
+                lo, hi = np.asarray(ob.min), np.asarray(ob.max)
+                over = np.all((pts[:, :2] >= lo[:2]) & (pts[:, :2] <= hi[:2]), axis=1)
             if over.any():
                 a, b = s[over].min(), s[over].max()
                 ax.fill_between([a, b], lo[2], hi[2], color=colour, alpha=0.35,
                                 ec=line.get_color(), lw=1.0 + k)
     ax.set_xlabel("distance flown [m]")
     ax.set_ylabel("altitude [m]")
-    ax.set_title("altitude; boxes below or above the path (edged in its colour)",
+    ax.set_title("altitude; obstacles below or above the path (edged in its colour)",
                  fontsize=9)
     capped_legend(ax, loc="best")
