@@ -28,6 +28,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "capped_legend",
+    "save_blitted_gif",
     "one_line",
     "prepare_out_dir",
     "print_error",
@@ -113,9 +114,10 @@ def atomic_write_text(path, text: str) -> str:
 MAX_LEGEND_ENTRIES = 10
 
 
-def capped_legend(ax, limit: int = MAX_LEGEND_ENTRIES, **kwargs):
-    """``ax.legend(**kwargs)`` over at most ``limit`` entries: beyond that, the
-    first ``limit - 1`` and one entry counting the rest; returns the legend."""
+def capped_legend(ax, limit: int = MAX_LEGEND_ENTRIES, *, on=None, **kwargs):
+    """``ax.legend(**kwargs)`` (``on.legend``: a figure's, say) over at most
+    ``limit`` entries of ``ax``: beyond that, the first ``limit - 1`` and one
+    entry counting the rest; returns the legend."""
     handles, labels = ax.get_legend_handles_labels()
     if len(labels) > limit:
         from matplotlib.lines import Line2D
@@ -123,7 +125,36 @@ def capped_legend(ax, limit: int = MAX_LEGEND_ENTRIES, **kwargs):
         rest = len(labels) - limit + 1
         handles = handles[: limit - 1] + [Line2D([], [], color="none")]
         labels = labels[: limit - 1] + [f"+ {rest} more"]
-    return ax.legend(handles, labels, **kwargs)
+    return (ax if on is None else on).legend(handles, labels, **kwargs)
+
+
+def save_blitted_gif(fig, moving, update, frames, path, *, fps: int = 12) -> str:
+    """Write an animated GIF of ``fig`` to ``path`` atomically; returns the path.
+
+    The figure without the ``moving`` artists (the map, axes, ticks) is rendered
+    once; for each item of ``frames``, ``update(item)`` moves the artists, and
+    only the visible ones are drawn over that background (blitting); Pillow, a
+    matplotlib dependency, writes the frames."""
+    import numpy as np
+    from PIL import Image
+
+    for artist in moving:
+        artist.set_animated(True)
+    fig.canvas.draw()
+    background = fig.canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for item in frames:
+        update(item)
+        fig.canvas.restore_region(background)
+        for artist in moving:
+            if artist.get_visible():
+                artist.axes.draw_artist(artist)
+        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
+        images.append(Image.fromarray(np.ascontiguousarray(rgb)))
+    with atomic_path(path) as tmp:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                       duration=int(1000 / fps), loop=0)
+    return os.fspath(path)
 
 
 def save_figure(fig, path, **kwargs) -> str:

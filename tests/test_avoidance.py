@@ -763,6 +763,41 @@ def test_3d_figure_draws_each_obstacle_band_where_the_path_crosses_it(tmp_path):
     assert (tmp_path / "paths.png").stat().st_size > 10_000
 
 
+def test_animation_flies_each_vehicle_at_its_airspeed_and_retimings(tmp_path):
+    # two straight legs along y in two uneven segments (10 m, then 30 m): at
+    # 2 m/s, UAV1 re-timed to 1 m/s at t = 5 s is at y = 10 + (t - 5) until it
+    # arrives at t = 35 s, UAV2 at y = 2 t until t = 20 s; both then stay at
+    # the goal (closed forms, whatever the segments' parametrisation)
+    from PIL import Image
+
+    from phjax import spatial_hermite
+    from phjax.avoidance import FlightResult
+    from phjax.avoidance._plots import save_figures, timed_positions
+    from phjax.avoidance._simulate import _stack_segments
+
+    def leg(x, z):
+        pts = [jnp.array([x, y, z]) for y in (0.0, 10.0, 40.0)]
+        return _stack_segments([spatial_hermite(a, b - a, b, b - a)
+                                for a, b in zip(pts[:-1], pts[1:], strict=True)])
+
+    sc = builtin_scenario("avoid-3d")
+    res = FlightResult(
+        names=("UAV1", "UAV2"), flown=(leg(0.0, 10.0), leg(16.0, 12.0)), events=(),
+        replans=(), joins=(), arrival_times=np.array([35.0, 20.0]),
+        arrival_spread=15.0, min_clearance=np.array([3.0, 3.0]), feasible=True,
+        retimings=({"time_s": 5.0, "vehicle": "UAV1", "speed_from": 2.0,
+                    "speed_to": 1.0, "arrival_s": 35.0},))
+    t = np.array([0.0, 2.5, 5.0, 12.0, 34.0, 35.0, 50.0])
+    pos = timed_positions(sc, res, t)
+    y1 = np.where(t <= 5.0, 2.0 * t, np.minimum(10.0 + (t - 5.0), 40.0))
+    np.testing.assert_allclose(pos[0], np.stack([0 * t, y1, 0 * t + 10.0], 1),
+                               atol=1e-9)
+    np.testing.assert_allclose(pos[1, :, 1], np.minimum(2.0 * t, 40.0), atol=1e-9)
+    save_figures(sc, res, str(tmp_path), gif=True)
+    with Image.open(tmp_path / "flight.gif") as gif:
+        assert gif.n_frames == 60
+
+
 def _dense_check_3d(r, start, goal, box, limits, n=4001):
     """Independent NumPy check of a 3D replan from its control points: ends and
     tangents, the start's curvature vector and the G² joins, |κ|, the torsion

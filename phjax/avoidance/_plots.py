@@ -7,13 +7,52 @@ import os
 
 import numpy as np
 
-__all__ = ["save_figures"]
+__all__ = ["popup_style", "save_animation", "save_figures", "timed_positions"]
 
 
 def _box(ax, lo, hi, **kw):
     import matplotlib.patches as mp
 
-    ax.add_patch(mp.Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], **kw))
+    return ax.add_patch(mp.Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1], **kw))
+
+
+def _shape(ax, ob, **kw):
+    """An obstacle's footprint (a ball's disc, a box's rectangle) on ``ax``."""
+    import matplotlib.patches as mp
+
+    if ob.is_ball:
+        return ax.add_patch(mp.Circle(ob.center[:2], ob.radius, **kw))
+    return _box(ax, ob.min, ob.max, **kw)
+
+
+def popup_style(seen: bool) -> dict:
+    """Patch style of a pop-up: red and filled once detected, a dashed red
+    outline before (the mission's and the avoidance animation's)."""
+    return dict(fill=seen, alpha=0.45 if seen else 0.9, color="tab:red",
+                ls="-" if seen else "--", lw=1.0)
+
+
+def timed_positions(scenario, res, times):
+    """Each vehicle's position at ``times`` [s] along its flown path: arc
+    length at its airspeed, which changes at each re-timing (``res.retimings``),
+    held at the goal after arrival. Returns ``(n, T, dim)``."""
+    from .. import arc_length
+    from ..mission._certify import _positions
+
+    times = np.asarray(times, float)
+    out = []
+    for name, path, v in zip(res.names, res.flown, scenario.vehicles, strict=True):
+        seg = np.asarray(arc_length(path)).reshape(-1)
+        knots_t, knots_s, speed = [0.0], [0.0], v.speed
+        for r in sorted((r for r in res.retimings if r["vehicle"] == name),
+                        key=lambda r: r["time_s"]):
+            knots_s.append(knots_s[-1] + speed * (r["time_s"] - knots_t[-1]))
+            knots_t.append(r["time_s"])
+            speed = r["speed_to"]
+        s = np.where(times <= knots_t[-1], np.interp(times, knots_t, knots_s),
+                     knots_s[-1] + speed * (times - knots_t[-1]))
+        out.append(_positions(path, seg, np.clip(s, 0.0, seg.sum())))
+    return np.stack(out)
 
 
 def save_figures(scenario, res, out, *, gif=False):
@@ -26,41 +65,51 @@ def save_figures(scenario, res, out, *, gif=False):
     import matplotlib.pyplot as plt
 
     from .. import curvature, evaluate
-    from .._io import atomic_path, capped_legend, save_figure
+    from .._io import capped_legend, save_figure
     from ._simulate import parse_popups
 
     t = jnp.linspace(0.0, 1.0, 200)
     popups = parse_popups(scenario.sections.get("popups"), scenario.dimension)
+    flown = [np.asarray(evaluate(p, t)).reshape(-1, p.dim) for p in res.flown]
+    obstacles = list(scenario.obstacles) + [p.obstacle for p in popups]
+    lo, hi = _extent(flown, obstacles)
+    # the top view's axes take the data's aspect (equal scales), the legend
+    # goes below them: it never hides a path or an obstacle
+    height = float(np.clip(6.0 * (hi[1] - lo[1]) / (hi[0] - lo[0]), 2.5, 7.5))
     if scenario.dimension == 3:  # top view and altitude profiles
-        fig, (ax, side) = plt.subplots(1, 2, figsize=(11, 6),
-                                       gridspec_kw={"width_ratios": [1, 1.4]})
+        fig, (ax, side) = plt.subplots(1, 2, figsize=(12, max(height, 4.0) + 1.4),
+                                       gridspec_kw={"width_ratios": [1, 1.2]},
+                                       layout="constrained")
     else:
-        fig, ax = plt.subplots(figsize=(6, 6))
+        fig, ax = plt.subplots(figsize=(7, height + 1.4), layout="constrained")
     shapes = [(ob, "0.5", 0.6, "known obstacle") for ob in scenario.obstacles]
     shapes += [(p.obstacle, "tab:red", 0.4, "pop-up") for p in popups]
     named = set()
     for ob, colour, alpha, kind in shapes:
-        label = None if kind in named else kind
+        _shape(ax, ob, color=colour, alpha=alpha,
+               label=None if kind in named else kind)
         named.add(kind)
-        if ob.is_ball:
-            ax.add_patch(matplotlib.patches.Circle(
-                ob.center[:2], ob.radius, color=colour, alpha=alpha, label=label))
-        else:
-            _box(ax, ob.min, ob.max, color=colour, alpha=alpha, label=label)
+    first = True
     for e in res.events:
         if e["kind"] == "detected":
-            _box(ax, e["lo"], e["hi"], fill=False, ls="--", ec="k")
-            ax.plot(*e["position"][:2], "k^")
-    for name, path in zip(res.names, res.flown, strict=False):
-        pts = np.asarray(evaluate(path, t)).reshape(-1, path.dim)
+            _box(ax, e["lo"], e["hi"], fill=False, ls="--", ec="k",
+                 label="description" if first else None)
+            ax.plot(*e["position"][:2], "k^", label="detection" if first else None)
+            first = False
+    for name, pts in zip(res.names, flown, strict=True):
         ax.plot(pts[:, 0], pts[:, 1], label=name)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
-    capped_legend(ax, loc="best")
-    ax.set_title("flown paths, pop-ups (red), descriptions (dashed), detections (^)",
-                 fontsize=9)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    verdict = "feasible" if res.feasible else "INFEASIBLE"
+    ax.set_title(f"{scenario.name}: flown paths ({verdict})", fontsize=9)
+    labels = ax.get_legend_handles_labels()[1]
+    capped_legend(ax, on=fig, loc="outside lower center", fontsize=8,
+                  ncol=min(5, max(1, len(labels))))
     if scenario.dimension == 3:
         _altitude_profiles(side, res, popups, scenario.obstacles, t)
-        fig.tight_layout()
     save_figure(fig, os.path.join(out, "paths.png"), dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -79,24 +128,68 @@ def save_figures(scenario, res, out, *, gif=False):
     save_figure(fig, os.path.join(out, "curvature.png"), dpi=110)
     plt.close(fig)
     if gif:
-        from matplotlib.animation import FuncAnimation, PillowWriter
+        save_animation(scenario, res, popups, os.path.join(out, "flight.gif"),
+                       extent=(lo, hi))
 
-        fig, ax = plt.subplots(figsize=(5, 5))
-        paths = [np.asarray(evaluate(p, t)).reshape(-1, p.dim) for p in res.flown]
-        for p in paths:
-            ax.plot(p[:, 0], p[:, 1], "0.8")
-        dots = [ax.plot([], [], "o")[0] for _ in paths]
-        ax.set_aspect("equal")
 
-        def frame(i):
-            for d, p in zip(dots, paths, strict=False):
-                j = min(i * len(p) // 40, len(p) - 1)
-                d.set_data([p[j, 0]], [p[j, 1]])
-            return dots
+def _extent(paths, obstacles, pad=0.06):
+    """Planar bounding box of the paths and the obstacles' footprints, padded."""
+    pts = [p[:, :2] for p in paths]
+    for ob in obstacles:
+        if ob.is_ball:
+            c = np.asarray(ob.center[:2])
+            pts.append(np.stack([c - ob.radius, c + ob.radius]))
+        else:
+            pts.append(np.stack([np.asarray(ob.min[:2]), np.asarray(ob.max[:2])]))
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(0), allp.max(0)
+    span = np.maximum(hi - lo, 1.0)
+    return lo - pad * span.max(), hi + pad * span.max()
 
-        with atomic_path(os.path.join(out, "flight.gif")) as tmp:
-            FuncAnimation(fig, frame, frames=40).save(tmp, writer=PillowWriter(fps=10))
-        plt.close(fig)
+
+def save_animation(scenario, res, popups, path, *, extent, frames=60, fps=12):
+    """``flight.gif``: the vehicles at their true positions in time (their
+    airspeeds and re-timings), trails, known obstacles grey, each pop-up a
+    dashed outline until its first detection, then filled."""
+    import matplotlib.pyplot as plt
+
+    from .._io import save_blitted_gif
+
+    t_end = float(np.max(res.arrival_times))
+    ts = np.linspace(0.0, t_end, frames)
+    pos = timed_positions(scenario, res, ts)
+    lo, hi = extent
+    height = float(np.clip(5.5 * (hi[1] - lo[1]) / (hi[0] - lo[0]), 2.5, 6.0))
+    fig, ax = plt.subplots(figsize=(6, height + 0.8), dpi=70, layout="constrained")
+    for ob in scenario.obstacles:
+        _shape(ax, ob, color="0.6", alpha=0.6)
+    detected = {}
+    for e in res.events:
+        if e["kind"] == "detected":
+            detected.setdefault(e["obstacle"], e["time_s"])
+    for p in popups:
+        _shape(ax, p.obstacle, **popup_style(False))
+    found = [_shape(ax, p.obstacle, **popup_style(True)) for p in popups]
+    trails = [ax.plot([], [], lw=1.2)[0] for _ in res.names]
+    heads = [ax.plot([], [], "o", ms=5, color=tr.get_color())[0] for tr in trails]
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    title = ax.set_title(" ", fontsize=9)
+
+    def update(k):
+        for j, patch in enumerate(found):
+            patch.set_visible(detected.get(j, np.inf) <= ts[k])
+        for i, (trail, head) in enumerate(zip(trails, heads, strict=True)):
+            trail.set_data(pos[i, : k + 1, 0], pos[i, : k + 1, 1])
+            head.set_data([pos[i, k, 0]], [pos[i, k, 1]])
+        title.set_text(f"{scenario.name}  t = {ts[k]:5.1f} s")
+
+    save_blitted_gif(fig, [*found, *trails, *heads, title], update, range(frames),
+                     path, fps=fps)
+    plt.close(fig)
 
 
 def _altitude_profiles(ax, res, popups, known, t):

@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from .._io import atomic_path, capped_legend, save_figure
+from .._io import capped_legend, save_blitted_gif, save_figure
 
 __all__ = ["FIGURES", "save_figures", "save_animation"]
 
@@ -51,8 +51,9 @@ def _target_track(res):
 def _popup_patch(ob, seen):
     import matplotlib.patches as mp
 
-    kw = dict(fill=seen, alpha=0.45 if seen else 0.9, color="tab:red",
-              ls="-" if seen else "--", lw=1.0)
+    from ..avoidance._plots import popup_style
+
+    kw = popup_style(seen)
     if ob.is_ball:
         return mp.Circle(ob.center[:2], ob.radius, **kw)
     return mp.Rectangle(ob.min[:2], ob.max[0] - ob.min[0], ob.max[1] - ob.min[1],
@@ -211,16 +212,13 @@ def save_figures(res, out) -> list[str]:
 
 def save_animation(res, out, *, frames: int = 72, fps: int = 12) -> str:
     """Write ``out/mission.gif``: the swarm flying, the target moving, pop-ups
-    filled once detected. Atomic (temporary file, then rename).
-
-    The map, axes and ticks are rendered once; each frame restores that
-    background and draws only the moving artists (blitting), then Pillow
-    (a matplotlib dependency) writes the frames."""
+    filled once detected. Atomic (temporary file, then rename); the map is
+    rendered once and each frame draws only the moving artists
+    (:func:`phjax._io.save_blitted_gif`)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-    from PIL import Image
 
     tr = _tracks(res)
     t_end = max(t[-1] for t, _ in tr)
@@ -245,12 +243,8 @@ def save_animation(res, out, *, frames: int = 72, fps: int = 12) -> str:
     ax.set_aspect("equal")
     title = ax.set_title(" ", fontsize=9)
     moving = [*found, *flown, *heads, tgt_line, tgt_head, title]
-    for artist in moving:
-        artist.set_animated(True)
-    fig.canvas.draw()
-    background = fig.canvas.copy_from_bbox(fig.bbox)
-    images = []
-    for now in ts:
+
+    def update(now):
         seen = {o for t, o in det if t <= now}
         for k, patch in enumerate(found):
             patch.set_visible(k in seen)
@@ -264,15 +258,8 @@ def save_animation(res, out, *, frames: int = 72, fps: int = 12) -> str:
             tgt_line.set_data(tgt[: j + 1, 0], tgt[: j + 1, 1])
             tgt_head.set_data([tgt[j, 0]], [tgt[j, 1]])
         title.set_text(f"{res.scenario.name}  t = {now:5.1f} s")
-        fig.canvas.restore_region(background)
-        for artist in moving:
-            if artist.get_visible():
-                ax.draw_artist(artist)
-        rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
-        images.append(Image.fromarray(np.ascontiguousarray(rgb)))
+
+    path = save_blitted_gif(fig, moving, update, ts, os.path.join(out, "mission.gif"),
+                            fps=fps)
     plt.close(fig)
-    path = os.path.join(out, "mission.gif")
-    with atomic_path(path) as tmp:
-        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
-                       duration=int(1000 / fps), loop=0)
     return path
