@@ -459,6 +459,56 @@ def test_geojson_rfc7946_structure(result2d, result3d, tmp_path):
     )
 
 
+@pytest.mark.parametrize("lon0", [179.99995, -179.99995])
+def test_geojson_cuts_paths_at_the_antimeridian(result2d, tmp_path, lon0):
+    # both fixture vehicles fly about 10 m east from a home 3.8 m west of the
+    # antimeridian at 47° N (1e-4 degree of longitude is 7.6 m there), or 3.8 m
+    # east of it: each is a MultiLineString cut exactly there (RFC 7946
+    # §3.1.9) and the bbox has west > east (§5.2), or a plain LineString
+    home = (HOME[0], lon0, HOME[2])
+    paths = load_paths(result2d)
+    (path,) = export_paths(paths, "geojson", tmp_path, home=home, spacing=1.0)
+    doc = json.loads(Path(path).read_text())
+    crossing = lon0 > 0
+    for f, (_, lla) in zip(doc["features"], waypoints(paths, home, spacing=1.0),
+                           strict=True):
+        g = f["geometry"]
+        parts = ([np.array(q) for q in g["coordinates"]]
+                 if g["type"] == "MultiLineString" else [np.array(g["coordinates"])])
+        assert (len(parts) > 1) == crossing
+        for q in parts:  # no part spans the meridian
+            assert np.all(q[:, 0] >= 179.9) or np.all(q[:, 0] <= -179.9)
+        for q, r in zip(parts[:-1], parts[1:], strict=True):
+            assert abs(q[-1, 0]) == 180.0 and r[0, 0] == -q[-1, 0]
+            np.testing.assert_array_equal(q[-1, 1:], r[0, 1:])
+            # the cut lies on the path between its neighbours (ENU, home)
+            local = np.asarray(geodetic_to_enu(
+                np.radians([q[-1, 1], q[-1, 0]]).tolist() + [q[-1, 2] - HOME[2]],
+                [math.radians(home[0]), math.radians(home[1]), 0.0]))
+            nb = [np.asarray(geodetic_to_enu(
+                np.radians([p[1], p[0]]).tolist() + [p[2] - HOME[2]],
+                [math.radians(home[0]), math.radians(home[1]), 0.0]))
+                for p in (q[-2], r[1])]
+            chord = nb[1] - nb[0]
+            off = np.cross(chord, local - nb[0]) / np.linalg.norm(chord)
+            assert np.linalg.norm(off) < 1e-4
+            assert 0.0 < np.dot(local - nb[0], chord) < np.dot(chord, chord)
+        # the samples themselves, in order, with only the cuts added
+        inner = np.concatenate([q[(k > 0):len(q) - (k < len(parts) - 1)]
+                                for k, q in enumerate(parts)])
+        np.testing.assert_array_equal(inner[:, :2], lla[:, [1, 0]])
+    west, east = doc["bbox"][0], doc["bbox"][3]
+    allc = [np.array(q) for f in doc["features"] for q in (
+        f["geometry"]["coordinates"] if f["geometry"]["type"] == "MultiLineString"
+        else [f["geometry"]["coordinates"]])]
+    lon = np.concatenate([q[:, 0] for q in allc])
+    if crossing:
+        assert west > east
+        assert west == lon[lon > 0].min() and east == lon[lon < 0].max()
+    else:
+        assert (west, east) == (lon.min(), lon.max())
+
+
 # ----------------------------------------------------------------- errors
 
 

@@ -24,8 +24,9 @@ above home to every path point in the geodetic formats.
   absolute altitude), then the same items as the ``.plan``.
 - GeoJSON (:func:`geojson`): RFC 7946 FeatureCollection, one LineString per
   vehicle with ``[lon, lat, h]`` positions (h above the ellipsoid), properties
-  ``name, length_m, duration_s, speed_mps`` and a ``bbox``. Paths crossing the
-  antimeridian are not split.
+  ``name, length_m, duration_s, speed_mps`` and a ``bbox``. A path crossing the
+  antimeridian is cut there into a MultiLineString (RFC 7946 §3.1.9), and a
+  ``bbox`` that spans it has west > east (§5.2).
 """
 
 from __future__ import annotations
@@ -353,6 +354,50 @@ def wpl_text(lla: np.ndarray, home, *, takeoff: bool = False, changes=()) -> str
     return "\n".join(lines) + "\n"
 
 
+def _cut_at_antimeridian(coords):
+    """``[lon, lat, h]`` polyline ``(P, 3)`` cut where a step crosses the
+    antimeridian (a longitude jump over 180°): parts ending and starting at
+    lon = ±180 with the crossing's latitude and height interpolated linearly in
+    unwrapped longitude (RFC 7946 §3.1.9). Returns a list of ``(P_k, 3)``."""
+    coords = np.array(coords, dtype=float)
+    lon = coords[:, 0]
+    # a point on the meridian (normalised to -180) goes with its predecessor
+    prev = np.concatenate([lon[1:2], lon[:-1]]) if len(lon) > 1 else lon
+    coords[:, 0] = lon = np.where((lon == -180.0) & (prev > 0.0), 180.0, lon)
+    jumps = np.flatnonzero(np.abs(np.diff(lon)) > 180.0)
+    if not len(jumps):
+        return [coords]
+    a, b = coords[jumps], coords[jumps + 1]
+    east = b[:, 0] < a[:, 0]  # 179.9 -> -179.9: eastward over the meridian
+    edge = np.where(east, 180.0, -180.0)
+    f = (edge - a[:, 0]) / (b[:, 0] + np.where(east, 360.0, -360.0) - a[:, 0])
+    mid = a[:, 1:] + f[:, None] * (b[:, 1:] - a[:, 1:])
+    cut = np.column_stack([edge, np.round(mid[:, 0], 10), np.round(mid[:, 1], 6)])
+    parts = []
+    for k, piece in enumerate(np.split(coords, jumps + 1)):  # one per crossing
+        if k > 0 and piece[0, 0] != -edge[k - 1]:
+            piece = np.vstack([cut[k - 1] * [-1.0, 1.0, 1.0], piece])
+        if k < len(jumps) and piece[-1, 0] != edge[k]:
+            piece = np.vstack([piece, cut[k]])
+        parts.append(piece)
+    return parts
+
+
+def _lon_extent(lon):
+    """``(west, east)`` of the shortest arc of longitudes holding ``lon``: the
+    complement of the largest gap between them (west > east across the
+    antimeridian, RFC 7946 §5.2)."""
+    u = np.unique(np.where(np.asarray(lon) == 180.0, -180.0, lon))
+    if len(u) == 1:
+        return float(u[0]), float(u[0])
+    gaps = np.diff(np.append(u, u[0] + 360.0))
+    k = int(np.argmax(gaps))
+    if k == len(u) - 1:  # the largest gap is the one over the antimeridian
+        lon = np.asarray(lon)
+        return float(lon.min()), float(lon.max())
+    return float(u[k + 1]), float(u[k])
+
+
 def geojson(paths, home, *, spacing: float = 5.0, altitude: float = 0.0) -> dict:
     """An RFC 7946 FeatureCollection: one LineString per vehicle.
 
@@ -360,18 +405,26 @@ def geojson(paths, home, *, spacing: float = 5.0, altitude: float = 0.0) -> dict
     ellipsoid (home altitude + height above home), every ``spacing`` metres.
     Properties: ``name``, ``length_m``, ``duration_s`` and ``speed_mps`` (null
     without a speed). A ``bbox`` ``[w, s, h_min, e, n, h_max]`` is included.
+    A path crossing the antimeridian is a MultiLineString cut there (§3.1.9),
+    and a bbox spanning it has ``w > e`` (§5.2).
     """
     h0 = float(np.asarray(home, dtype=float)[2]) if np.size(home) == 3 else 0.0
     features, allpts = [], []
     for p, (_, lla) in zip(
         paths, waypoints(paths, home, spacing=spacing, altitude=altitude), strict=True
     ):
-        coords = np.column_stack([lla[:, 1], lla[:, 0], lla[:, 2] + h0])
-        allpts.append(coords)
+        parts = _cut_at_antimeridian(
+            np.column_stack([lla[:, 1], lla[:, 0], lla[:, 2] + h0]))
+        allpts.extend(parts)
+        geometry = (
+            {"type": "LineString", "coordinates": parts[0].tolist()}
+            if len(parts) == 1
+            else {"type": "MultiLineString", "coordinates": [q.tolist() for q in parts]}
+        )
         features.append(
             {
                 "type": "Feature",
-                "geometry": {"type": "LineString", "coordinates": coords.tolist()},
+                "geometry": geometry,
                 "properties": {
                     "name": p.name,
                     "length_m": p.length,
@@ -383,7 +436,9 @@ def geojson(paths, home, *, spacing: float = 5.0, altitude: float = 0.0) -> dict
             }
         )
     allp = np.concatenate(allpts)
-    bbox = np.concatenate([allp.min(axis=0), allp.max(axis=0)]).tolist()
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    west, east = _lon_extent(allp[:, 0])
+    bbox = [west, float(lo[1]), float(lo[2]), east, float(hi[1]), float(hi[2])]
     return {"type": "FeatureCollection", "bbox": bbox, "features": features}
 
 
