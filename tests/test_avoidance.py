@@ -246,6 +246,37 @@ def test_describe_obstacle_square_eqs_6_2_to_6_8():
     np.testing.assert_allclose(d2.hi, [0.0, 4.0], atol=1e-12)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_wall_ahead_fills_several_samples_at_the_reaction_distance(dim):
+    # a camera (60 deg horizontal, 34 deg vertical field of view) flying along
+    # +y meets a wall head-on, at the shortest reaction distance 1/kmax + Rs
+    # (4 m for kmax 1/3, Rs 1) and at half of it: at least 4 and 2 of the
+    # wall's facing samples are in view before its middle, 2 and 1 before its
+    # end, however wide it is (2D: 60 m and 600 m; 3D: 20 m x 20 m). The fixed 9
+    # samples per side (5 x 5 per face) left 7.5 m gaps on the 60 m wall.
+    from phjax.avoidance._simulate import _boundary_points, _in_view, sample_spacing
+    from phjax.planning import CameraConfig
+
+    cams = CameraConfig(range_m=100.0)
+    vehicles = builtin_scenario("avoid-equal-length").vehicles
+    react = min(1.0 / v.max_curvature + v.safety_radius for v in vehicles)
+    h = sample_spacing(cams, vehicles, dim)
+    frame = jnp.array([[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]])
+    walls = [60.0, 600.0] if dim == 2 else [20.0]
+    for width in walls:
+        lo, hi = (-width / 2, 50.0, 0.0), (width / 2, 52.0, 20.0)
+        wall = Obstacle("box", min=lo[:dim], max=hi[:dim])
+        pts, nrm = _boundary_points(wall, dim, h)
+        # in front of the middle the whole view holds wall, before its end half
+        for dist, x, least in ((react, 0.0, 4), (react / 2, 0.0, 2),
+                               (react, width / 2, 2), (react / 2, width / 2, 1)):
+            eye = np.array([x, 50.0 - dist, 10.0 if dim == 3 else 0.0])
+            _, fov, _, _ = map(np.asarray, _in_view(
+                cams.camera(), frame, 0.0, jnp.asarray(eye[None]), jnp.asarray(pts)))
+            facing = (nrm * (eye - pts)).sum(-1) > 0
+            assert (fov[0] & facing).sum() >= least, (width, dist, x)
+
+
 def test_3d_description_reaches_past_an_unseen_top_and_bottom():
     """With a camera tilted 30 deg down (``CameraConfig``'s default) a sphere
     at the flight altitude shows only its lower part: its surface goes on past

@@ -311,29 +311,60 @@ def _stack_segments(segs):
     )
 
 
-def _boundary_points(ob, dim):
-    """Boundary samples of an obstacle and outward normals, 3D ``(P, 3)`` each."""
+def sample_spacing(cams, vehicles, dim) -> float:
+    """Largest spacing [m] of an obstacle's surface samples: a quarter of the
+    width a camera sees (in 3D its narrower angle) at the shortest reaction
+    distance ``1/κmax + Rs`` of any vehicle, so a surface that far ahead fills
+    at least four samples of the image (two at half that distance), however
+    large the obstacle."""
+    side = cams.width if dim == 2 else min(cams.width, cams.height)
+    half = math.atan(0.5 * side / cams.focal_px)
+    react = min(1.0 / v.max_curvature + v.safety_radius for v in vehicles)
+    return 0.5 * math.tan(half) * react
+
+
+def _count(length, spacing, least, most):
+    """Samples over ``length`` at most ``spacing`` apart, in ``[least, most]``."""
+    return int(np.clip(math.ceil(length / spacing) + 1, least, most))
+
+
+def _boundary_points(ob, dim, spacing=math.inf):
+    """Boundary samples of an obstacle and outward normals, 3D ``(P, 3)`` each:
+    at least the counts below, at most ``spacing`` apart up to a cap (1,025 per
+    planar box side, 4,096 per circle or sphere, 33 x 33 per 3D box face: a
+    3D face over 32 spacings has sparser samples), padded to a power of two
+    with points whose normal is zero (never facing a camera), so obstacles of
+    similar size share the compiled view test."""
+    pts, nrm = _surface_samples(ob, dim, spacing)
+    pad = (1 << (len(pts) - 1).bit_length()) - len(pts)
+    return (np.concatenate([pts, np.repeat(pts[:1], pad, 0)]),
+            np.concatenate([nrm, np.zeros((pad, 3))]))
+
+
+def _surface_samples(ob, dim, spacing):
     if ob.is_ball:
         c, r = np.asarray(ob.center), ob.radius
         if dim == 2:
-            a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+            m = int(np.clip(math.ceil(2 * np.pi * r / spacing), 32, 4096))
+            a = np.linspace(0, 2 * np.pi, m, endpoint=False)
             n = np.stack([np.cos(a), np.sin(a), 0 * a], -1)
             return np.concatenate([c, [0.0]]) + r * n, n
-        # a Fibonacci lattice of 128 directions (spacing ~0.3 r): the visible
-        # cap's extremes come near the silhouette a camera would see
-        k = np.arange(128) + 0.5
-        z = 1.0 - 2.0 * k / 128
+        # a Fibonacci lattice (spacing ~0.3 r at the least 128 directions): the
+        # visible cap's extremes come near the silhouette a camera would see
+        m = int(np.clip(math.ceil(4 * np.pi * r * r / spacing**2), 128, 4096))
+        k = np.arange(m) + 0.5
+        z = 1.0 - 2.0 * k / m
         a = np.pi * (1.0 + np.sqrt(5.0)) * k
         rho = np.sqrt(1.0 - z**2)
         n = np.stack([rho * np.cos(a), rho * np.sin(a), z], -1)
         return c + r * n, n
     lo, hi = np.asarray(ob.min), np.asarray(ob.max)
     if dim == 2:
-        u = np.linspace(0, 1, 9)
         pts, nrm = [], []
         for axis in (0, 1):
+            other = 1 - axis
+            u = np.linspace(0, 1, _count(hi[other] - lo[other], spacing, 9, 1025))
             for side, val in ((-1, lo[axis]), (1, hi[axis])):
-                other = 1 - axis
                 q = np.zeros((len(u), 2))
                 q[:, axis] = val
                 q[:, other] = lo[other] + u * (hi[other] - lo[other])
@@ -345,13 +376,14 @@ def _boundary_points(ob, dim):
         n = np.concatenate(nrm)
         z = np.zeros((len(p), 1))
         return np.concatenate([p, z], -1), np.concatenate([n, z], -1)
-    # a 5 x 5 grid on each face with the face's normal (edges and corners on
-    # every face they bound): a face seen head-on is seen to its edges
-    u = np.linspace(0.0, 1.0, 5)
-    a, b = (x.ravel() for x in np.meshgrid(u, u))
+    # a grid on each face (at least 5 x 5) with the face's normal (edges and
+    # corners on every face they bound): a face seen head-on is seen to its edges
     pts, nrm = [], []
     for axis in range(3):
         others = [k for k in range(3) if k != axis]
+        a, b = (x.ravel() for x in np.meshgrid(
+            *(np.linspace(0.0, 1.0, _count(hi[k] - lo[k], spacing, 5, 33))
+              for k in others)))
         for side in (0.0, 1.0):
             g = np.zeros((a.size, 3))
             g[:, axis] = side
@@ -542,7 +574,8 @@ def simulate_flight(
     sigma_b = cams.pixel_noise / cams.focal_px
     known = [ob for ob in scenario.obstacles]
     described: dict[int, tuple[np.ndarray, np.ndarray]] = dict(prior)
-    bpts = [_boundary_points(p.obstacle, dim) for p in popups]
+    spacing = sample_spacing(cams, veh, dim)
+    bpts = [_boundary_points(p.obstacle, dim, spacing) for p in popups]
     events, replans, joins = [], [], []
     limits = [AvoidanceLimits.from_vehicle(v) for v in veh]
     now = 0.0
