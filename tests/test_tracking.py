@@ -196,6 +196,35 @@ def test_failed_uav_contributes_no_measurements(scenario):
     assert res.metrics["coverage_two_after_failure"] == 0.0
 
 
+def test_a_lost_target_is_searched_for_on_a_ring_about_its_estimate(scenario):
+    """The target drives away (9 m/s, straight) from a cue 200 m ahead of the
+    UAVs and is never seen: the estimate stays at the cue while its spread
+    grows past what the cameras reach (22.5 m below the lowest UAV), and the
+    UAVs no longer circle the cue (within 27 m of it before): they search on
+    opposite sides of a ring about it, the spread less the reach (142 m at the
+    end) in radius, at least 60 m out."""
+    d = scenario.to_dict()
+    for v, s in zip(d["vehicles"], [(100.0, 0.0, 40.0), (100.0, 40.0, 50.0)],
+                    strict=True):
+        v["start"]["position"] = list(s)
+        v["goal"]["position"] = [s[0] + 50.0, s[1], s[2]]
+    d["tracking"] = {**d["tracking"], "interval_s": 2.0}
+    d["target"] = {"model": "straight", "start": [300.0, 20.0], "heading_deg": 0.0,
+                   "speed": 9.0}
+    res = track_target(Scenario.from_dict(d), runs=RUNS, steps=STEPS,
+                       key=jr.PRNGKey(1))
+    assert not res.visible.any()
+    spread = np.sqrt(0.5 * (res.covariance[:, -1, 0, 0] + res.covariance[:, -1, 1, 1]))
+    reach = 40.0 * 360.0 / 640.0  # 90 deg horizontal at 16:9
+    ring = spread - reach
+    assert np.all(ring > 100.0)
+    rel = res.positions[:, -1, :, :2] - res.estimate[:, -1, None, :2]
+    dist = np.linalg.norm(rel, axis=-1)
+    assert np.all(dist >= 60.0) and np.all(dist <= ring[:, None] + 12.0 * 2.0)
+    cos = np.sum(rel[:, 0] * rel[:, 1], -1) / (dist[:, 0] * dist[:, 1])
+    assert np.all(cos <= np.cos(np.radians(120.0)))
+
+
 def _end_curvatures(cp):
     d0 = 5 * (cp[:, 1] - cp[:, 0])
     dd0 = 20 * (cp[:, 2] - 2 * cp[:, 1] + cp[:, 0])

@@ -20,7 +20,14 @@ One scan step is one acquisition at ``t_k = k Δt`` for every UAV at once:
 4. each UAV plans an extension of two PH quintics through an intermediate pose
    from its current pose, curvature continuous (:mod:`._chase`), with the goal
    rule of the method, and flies ``V Δt`` of it (receding horizon: the unflown
-   rest is replaced at the next acquisition, so every flown joint is a G² join).
+   rest is replaced at the next acquisition, so every flown joint is a G² join);
+   a lost target (the estimate's horizontal spread, ``sqrt(tr P_xy / 2)``, over
+   the ground distance the narrowest camera half-angle reaches below the lowest
+   UAV) is searched for: each live UAV aims at its own point of a ring about
+   the estimate, the spread less that reach in radius, evenly spaced and
+   turning (its points at half the slowest airspeed), instead of circling a
+   stale estimate; while the target is tracked the ring is 0 and the aims are
+   the estimate.
 
 Everything is fixed-shape and masked (a failed UAV stays in the arrays and is
 masked out of detections, coverage, separation and communication from its
@@ -592,12 +599,17 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
     # path's curvature, so that the flown path is G² with it
     # (tied to the run's random prior: batched from the start under the runs'
     # vmap, one batching pass of the body)
-    carry0 = tied((pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop),
-                  e0[0])
+    # search: the ground distance a camera's narrower half-angle reaches below
+    # the lowest UAV; a target lost for longer than its estimate's spread stays
+    # inside it is searched for on a turning ring (below)
+    half = jnp.minimum(cam.width / (2 * fx), cam.height / (2 * cam.K[1, 1]))
+    reach = jnp.min(pb.altitude - pb.ground_z) * half
+    carry0 = tied((pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop,
+                   jnp.zeros((), dt_)), e0[0])
 
     def body(carry, xs):
         k, force_k = xs
-        p, psi, kappa, x, P, ts, key = carry
+        p, psi, kappa, x, P, ts, key, phase = carry
         t = k * pb.dt
         tpos, tvel = target_state(pb.target, ts, t)
         truth = jnp.concatenate([tpos, tvel])
@@ -631,8 +643,21 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
 
         # plan from the current pose (receding horizon): choose a candidate,
         # fly V Δt of it; every flown joint is exactly G² by construction
-        bank = functools.partial(_scored_bank, orbit, params, pb, wide, x)
-        pre, starts, score, kchk, pts = jax.vmap(bank)(p, psi, kappa, look, idx)
+        # a lost target: where the estimate's horizontal spread exceeds what a
+        # camera reaches, each live UAV aims at its own point of a ring about
+        # the estimate (radius the excess, evenly spaced, turning so that the
+        # ring's points move at half the slowest airspeed); 0 while tracked
+        spread = jnp.sqrt(0.5 * (P[0, 0] + P[1, 1]))
+        ring = jnp.maximum(spread - reach, 0.0)
+        live = alive.astype(dt_)
+        theta = (2 * jnp.pi * (jnp.cumsum(live) - 1.0) / jnp.maximum(jnp.sum(live), 1.0)
+                 + phase)
+        aims = x + ring * jnp.stack([jnp.cos(theta), jnp.sin(theta)]
+                                    + [jnp.zeros_like(theta)] * 4, -1)
+        phase = phase + jnp.where(
+            ring > 0, 0.5 * jnp.min(pb.speed) * pb.dt / (ring + reach), 0.0)
+        bank = functools.partial(_scored_bank, orbit, params, pb, wide)
+        pre, starts, score, kchk, pts = jax.vmap(bank)(aims, p, psi, kappa, look, idx)
         chosen, separated = _choose(pb, score, pts, alive, force_k)
         pre, starts, kscreen = pre[idx, chosen], starts[idx, chosen], kchk[idx, chosen]
         pieces, pstarts, pmask = jax.vmap(flown_pieces)(
@@ -680,7 +705,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
             out.update(truth=truth, mean=x, cov=P, visible=vis, position=c,
                        heading=psi, pieces=pieces, piece_starts=pstarts,
                        piece_mask=pmask & alive[:, None])
-        carry = (p2, psi2, kappa2, x, P, target_step(pb.target, ts, pb.dt), key)
+        carry = (p2, psi2, kappa2, x, P, target_step(pb.target, ts, pb.dt), key,
+                 phase)
         return carry, out
 
     ks = jnp.arange(pb.num_steps, dtype=dt_)
