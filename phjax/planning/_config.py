@@ -112,8 +112,9 @@ class PlanConfig:
         seed: seed of the restarts' random perturbations.
         time_limit: solving-time budget [s] of the escalation ladder (compile
             time not counted): a swarm that fails certification is re-planned
-            at the next level (new seed and wider slacks, more restarts and
-            steps, one more segment) while the solves so far took less; a
+            at the next level (new seed and wider slacks; more restarts,
+            steps and refinement samples; one more segment) while the solves
+            so far took less; a
             positive budget always buys an uncertified swarm the first level,
             however long level 0 took (in a large batch or on a loaded
             machine its share alone can exceed the budget); ``0`` or

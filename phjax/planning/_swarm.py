@@ -813,16 +813,21 @@ def _escalation_levels(config: PlanConfig, k_max: int):
         refine_clearance_slack=2.0 * float(config.refine_clearance_slack),
         refine_separation_slack=2.0 * float(config.refine_separation_slack),
     )
+    # denser refinement samples too: a torsion (or curvature) peak between the
+    # default samples, near an inflection of a nearly straight 3D path, fails
+    # the exact certificate by a fraction of a percent (the level compiles
+    # anyway: the restarts are a shape)
     more = rep(
         wide,
         seed=seed + 2,
         num_restarts=2 * config.num_restarts,
         num_steps=(3 * config.num_steps) // 2,
+        refine_samples=2 * config.refine_samples,
     )
     return (
         ("default", config, k_max),
         ("reseeded, wider slacks", wide, k_max),
-        ("more restarts and steps", more, k_max),
+        ("more restarts, steps and samples", more, k_max),
         ("one more segment", rep(more, seed=seed + 3), k_max + 1),
     )
 
