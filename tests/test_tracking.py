@@ -13,7 +13,7 @@ import jax.random as jr
 import numpy as np
 import pytest
 
-from phjax.planning import Scenario, ScenarioError, builtin_scenario
+from phjax.planning import Obstacle, Scenario, ScenarioError, builtin_scenario
 from phjax.tracking import (
     ChaseParams,
     TargetModel,
@@ -276,6 +276,48 @@ def _np_positions_at_times(res, run, samples=400, per_step=20):
         want = np.arange(T * per_step) * (s[-1] / (T * per_step))
         out[:, i] = np.stack([np.interp(want, s, pts[:, d]) for d in range(3)], -1)
     return out
+
+
+@pytest.mark.parametrize("planar", [False, True])
+def test_the_chase_keeps_clear_of_obstacles_at_its_altitude(scenario, planar):
+    """A block over the target's start (16 m square, 35-55 m high: both UAVs'
+    altitudes; or the same square as a planar footprint, as a mission passes
+    it) would be overflown by the chase: every flown piece keeps Rs = 2 m
+    from it (an independent dense check of the pieces), and a sphere that
+    misses both altitudes is not in the way."""
+    from helpers import bezier_derivs
+
+    from phjax.tracking import obstacle_slices
+
+    d = scenario.to_dict()
+    box = {"kind": "box", "min": [-8.0, -8.0, 35.0], "max": [8.0, 8.0, 55.0]}
+    d["obstacles"] = [] if planar else [box]
+    foot = [Obstacle("box", min=(-8.0, -8.0), max=(8.0, 8.0))] if planar else ()
+    res = track_target(Scenario.from_dict(d), method="thesis", runs=RUNS,
+                       steps=STEPS, key=jr.PRNGKey(1), footprints=foot)
+    t = np.linspace(0.0, 1.0, 200)
+    least = np.inf
+    for r in range(RUNS):
+        for i in range(2):
+            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
+            q = np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
+            gap = np.maximum(np.maximum(np.array([-8.0, -8.0]) - q, q - 8.0), 0.0)
+            least = min(least, np.linalg.norm(gap, axis=1).min())
+    assert least >= 2.0 - 1e-6
+    # the result's certified margin is a lower bound of the dense one
+    m = res.metrics["obstacle_margin"]
+    assert res.metrics["feasible"] and 0.0 <= m <= least - 2.0 + 1e-9
+    assert least - 2.0 - m < 0.5
+    # without the block the same chase overflies the square
+    free = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
+                        key=jr.PRNGKey(1))
+    inside = np.all(np.abs(free.positions[..., :2]) < 8.0, -1)
+    assert inside.any()
+    # a sphere's slice exists only at the altitudes it spans
+    ball = Obstacle("sphere", center=(0.0, 0.0, 45.0), radius=6.0)
+    disc, on, _, _ = obstacle_slices([ball], [40.0, 50.0, 60.0])
+    np.testing.assert_allclose(disc[:, 0, 2], [np.sqrt(11.0)] * 2 + [0.0])
+    np.testing.assert_array_equal(on[:, 0], [True, True, False])
 
 
 def test_uavs_at_one_altitude_keep_their_separation(scenario):

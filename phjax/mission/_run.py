@@ -251,8 +251,18 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
         from ..tracking import track_target
 
         sub = _tracking_scenario(scenario, cfg, trackers, poses)
+        # the chase keeps clear of the known obstacles and of the pop-ups
+        # located by then (their last estimated boxes)
+        from ..planning import Obstacle
+
+        seen = {}
+        for e in flight.events:
+            if e["kind"] == "detected" and e["time_s"] <= th:
+                seen[e["obstacle"]] = (e["lo"], e["hi"])
+        footprints = list(scenario.obstacles) + [
+            Obstacle("box", min=tuple(lo), max=tuple(hi)) for lo, hi in seen.values()]
         tracking = track_target(sub, method=cfg.track_method, runs=1,
-                                start_curvature=kap0)
+                                start_curvature=kap0, footprints=footprints)
         times["track"] = time.perf_counter() - t0
         from ..tracking._config import parse_tracking
 

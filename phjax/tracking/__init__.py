@@ -7,6 +7,7 @@ from ._api import save_tracking_result as save_tracking_result
 from ._api import track_target as track_target
 from ._api import tune_tracking as tune_tracking
 from ._config import TrackingConfig as TrackingConfig
+from ._config import obstacle_slices as obstacle_slices
 from ._config import parse_tracking as parse_tracking
 from ._config import tracking_problem as tracking_problem
 from ._loop import METHODS as METHODS

@@ -202,6 +202,32 @@ def _certify(pieces, starts, mask):
     return kmax.max(axis=(1, 3)), energy.sum(axis=(1, 3)), jump, cp, ok
 
 
+def _obstacle_clearance(cp, mask, problem, samples=33) -> np.ndarray:
+    """Certified lower bound of each UAV's distance [m] from its obstacle slices
+    over the flown pieces ``cp`` ``(R, T, N, S, 6, 2)`` (``mask`` ``(R, T, N,
+    S)``), per run ``(R, N)``: dense Bézier samples less half the longest chord
+    between them; ``inf`` without obstacles."""
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    i = np.arange(6)
+    basis = np.array([math.comb(5, k) for k in i]) * t**i * (1.0 - t) ** (5 - i)
+    q = np.einsum("mk,rtnskd->rtnsmd", basis, np.asarray(cp))  # (R, T, N, S, m, 2)
+    chord = np.linalg.norm(np.diff(q, axis=-2), axis=-1)
+    half = 0.5 * float(np.max(np.where(mask[..., None], chord, 0.0), initial=0.0))
+    disc, rect = np.asarray(problem.disc), np.asarray(problem.rect)
+    qd = q[..., None, :]  # (R, T, N, S, m, 1, 2)
+    shape = (1, 1, disc.shape[0], 1, 1)
+    dd = np.linalg.norm(qd - disc[..., :2].reshape(*shape, -1, 2), axis=-1) \
+        - disc[..., 2].reshape(*shape, -1)
+    dd = np.where(np.asarray(problem.disc_on).reshape(*shape, -1), dd, np.inf)
+    lo = rect[..., :2].reshape(*shape, -1, 2)
+    hi = rect[..., 2:].reshape(*shape, -1, 2)
+    dr = np.linalg.norm(np.maximum(np.maximum(lo - qd, qd - hi), 0.0), axis=-1)
+    dr = np.where(np.asarray(problem.rect_on).reshape(*shape, -1), dr, np.inf)
+    d = np.minimum(dd.min(-1), dr.min(-1)).min(-1)  # (R, T, N, S)
+    d = np.where(mask, d, np.inf).min(axis=(1, 3))
+    return np.where(np.isfinite(d), d - half, d)
+
+
 def _speed(pre):
     from ..geometry._curve import speed_coefficients
 
@@ -238,7 +264,7 @@ def convergence_times(err, dt: float, threshold: float, window_s: float):
 
 
 def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
-              kmax_exact=None, jumps=None) -> dict:
+              kmax_exact=None, jumps=None, clearance=None) -> dict:
     """The issue's metric keys from per-step arrays ``(R, T, ...)``.
 
     ``coverage_one`` / ``coverage_two``: the fraction of acquisitions at which
@@ -304,6 +330,9 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
         "short_plans": int(np.sum(steps["short"])),
         "fix_rate": float(np.mean(steps["fix"] > 0)),
     }
+    if clearance is not None:  # the flown pieces' certified obstacle clearance
+        out["obstacle_margin"] = float(np.min(
+            clearance - np.asarray(problem.safety_radius)[None, :]))
     if "fallback" in steps:  # candidate bank: how often the rule / fallback flew
         live = np.maximum(np.sum(steps["alive"]), 1)
         out["rule_rate"] = float(np.sum(steps["rule_used"]) / live)
@@ -325,7 +354,8 @@ def summarise(steps: dict, problem: TrackingProblem, cfg: TrackingConfig,
     out["feasible"] = bool(
         out["curvature_margin"] >= 0 and out["torsion_margin"] >= 0
         and out["separation_margin"] >= 0 and comm_viol == 0 and out["speed_margin"] > 0
-        and out["curvature_jump"] <= 1e-6)
+        and out["curvature_jump"] <= 1e-6
+        and out.get("obstacle_margin", math.inf) >= 0)
     return out
 
 
@@ -339,7 +369,8 @@ def _keys(key, runs):
 def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                  key=None, params: ChaseParams | None = None, steps: int | None = None,
                  interval_s: float | None = None, record: bool = True,
-                 certify: bool = True, start_curvature=None) -> TrackingResult:
+                 certify: bool = True, start_curvature=None,
+                 footprints=()) -> TrackingResult:
     """Track the scenario's target with its UAVs: Monte-Carlo closed-loop runs.
 
     Args:
@@ -357,6 +388,10 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
             path at its start pose (default zeros): the flown paths start G²
             (position, tangent and curvature) with it, e.g. a mission's previous
             leg. Checked eagerly: shape, finite, ``|κ0| <= max_curvature``.
+        footprints: planar :class:`~phjax.Obstacle` circles and boxes standing
+            at every altitude (a planar mission's known and located obstacles),
+            kept clear of like the scenario's own obstacles (each UAV's chase
+            candidates are screened for ``Rs`` at its altitude).
 
     Returns:
         :class:`TrackingResult`.
@@ -372,7 +407,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         raise ValueError(f"`runs` must be a positive integer, got {runs!r}")
     cfg = parse_tracking(scenario)
     problem = tracking_problem(scenario, cfg, num_steps=steps, interval_s=interval_s,
-                               start_curvature=start_curvature)
+                               start_curvature=start_curvature,
+                               footprints=footprints)
     if interval_s is not None:
         cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
     if params is None:
@@ -382,7 +418,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     out = {k: np.asarray(v) for k, v in out.items()}
     alt = np.asarray(problem.altitude)
     final_pose = _final_pose(out, problem)
-    vehicles, kmax_exact, jumps = [], None, None
+    vehicles, kmax_exact, jumps, clear = [], None, None, None
     pieces3 = np.zeros((runs, problem.num_steps, problem.num_agents, 2, 6, 3))
     pmask = np.zeros((runs, problem.num_steps, problem.num_agents, 2), bool)
     if record:
@@ -397,6 +433,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                 jnp.asarray(out["piece_starts"]), jnp.asarray(out["pieces"])))
             pmask = out["piece_mask"]
             energy = np.zeros((runs, problem.num_agents))
+        clear = _obstacle_clearance(cp, pmask, problem)
         pieces3 = _lift(cp, alt[None, None, :, None, None])
         speeds = np.asarray(problem.speed)
         for i, veh in enumerate(scenario.vehicles):
@@ -410,7 +447,10 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                 "bending_energy": float(energy[0, i]),
                 "max_curvature": float(kmax_exact[0, i]) if kmax_exact is not None
                 else float(out["kappa_flown"][0, :, i].max()),
-                "max_torsion": 0.0, "min_clearance": None, "shape": "chasing-chain",
+                "max_torsion": 0.0,
+                "min_clearance": float(clear[0, i]) if np.isfinite(clear[0, i])
+                else None,
+                "shape": "chasing-chain",
                 "speed": float(speeds[i]),  # constant airspeed: exports time it
                 "curvature_jump": float(jumps[0, i]) if jumps is not None else None,
                 "final_pose": {"position": [*map(float, final_pose[0, i, :2]),
@@ -418,7 +458,9 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                                "heading_rad": float(final_pose[0, i, 2]),
                                "curvature": float(final_pose[0, i, 3])},
             })
-    metrics = summarise(out, problem, cfg, kmax_exact, jumps)
+    metrics = summarise(out, problem, cfg, kmax_exact, jumps,
+                        None if clear is None or not np.isfinite(clear).any()
+                        else clear)
     T = problem.num_steps
     z = lambda *s: np.zeros((runs, T) + s)  # noqa: E731
     return TrackingResult(

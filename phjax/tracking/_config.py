@@ -40,14 +40,15 @@ import dataclasses
 import math
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..planning._cameras import CameraConfig, parse_cameras
 from ..planning._scenario import Scenario, ScenarioError, _Ctx
 from ._loop import TrackingProblem
 from ._target import MOTION_KINDS, TargetModel
 
-__all__ = ["TrackingConfig", "check_start_curvature", "parse_tracking",
-           "tracking_problem"]
+__all__ = ["TrackingConfig", "check_start_curvature", "obstacle_slices",
+           "parse_tracking", "tracking_problem"]
 
 _TARGET_KEYS = ("model", "start", "heading_deg", "speed", "turn_rate_deg",
                 "switch_rate", "waypoints", "loop", "domain")
@@ -254,13 +255,54 @@ def target_model(cfg: TrackingConfig, dtype=None) -> TargetModel:
         dtype=dtype)
 
 
+def obstacle_slices(obstacles, altitudes, footprints=()):
+    """Per UAV altitude, the discs ``(N, M, 3)`` and rectangles ``(N, B, 4)``
+    the chase must keep clear of, and which are there (``(N, M)``, ``(N, B)``):
+    a sphere's slice where the altitude crosses it, a 3D box's footprint where
+    its height range holds the altitude, and every planar ``footprints``
+    obstacle (circle or box, at every altitude: the planar mission's). The
+    capacities are buckets (at least 1), so similar scenes share compiles."""
+    from ..planning._compile import bucket_capacity
+
+    n = len(altitudes)
+    discs, rects = [], []
+    for ob in obstacles:
+        if ob.is_ball:
+            cz = ob.center[2]
+            discs.append([(ob.center[0], ob.center[1],
+                           math.sqrt(max(ob.radius**2 - (h - cz) ** 2, 0.0)),
+                           abs(h - cz) < ob.radius) for h in altitudes])
+        else:
+            rects.append([(*ob.min[:2], *ob.max[:2], ob.min[2] <= h <= ob.max[2])
+                          for h in altitudes])
+    for ob in footprints:
+        if ob.is_ball:
+            discs.append([(*ob.center[:2], ob.radius, True)] * n)
+        else:
+            rects.append([(*ob.min[:2], *ob.max[:2], True)] * n)
+
+    def pack(items, width):
+        cap = bucket_capacity(len(items))
+        arr = np.zeros((n, cap, width))
+        on = np.zeros((n, cap), bool)
+        for j, per in enumerate(items):
+            for i, row in enumerate(per):
+                arr[i, j], on[i, j] = row[:width], row[width]
+        return arr, on
+
+    return (*pack(discs, 3), *pack(rects, 4))
+
+
 def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
                      num_steps: int | None = None, interval_s: float | None = None,
-                     start_curvature=None, dtype=None) -> TrackingProblem:
+                     start_curvature=None, footprints=(), dtype=None
+                     ) -> TrackingProblem:
     """The fixed-shape :class:`TrackingProblem` of a scenario.
 
     ``start_curvature``: ``(N,)`` signed curvatures [1/m] of the UAVs' incoming
     paths at their start poses (default 0), validated by :func:`check_start_curvature`.
+    The scenario's obstacles, and the planar ``footprints`` (circles and boxes
+    standing at every altitude), are kept clear of (:func:`obstacle_slices`).
     """
     cfg = parse_tracking(scenario) if cfg is None else cfg
     if interval_s is not None:
@@ -271,6 +313,8 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
     heads = [math.atan2(v.start.direction[1], v.start.direction[0]) for v in vs]
     fail = {name: t for name, t in cfg.failures}
     cams = cfg.cameras
+    disc, disc_on, rect, rect_on = obstacle_slices(
+        scenario.obstacles, [v.start.position[2] for v in vs], footprints)
     return TrackingProblem(
         start=a([v.start.position[:2] for v in vs]), heading=a(heads),
         start_curvature=a(check_start_curvature(scenario, start_curvature)),
@@ -284,7 +328,8 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
         dt=a(cfg.interval_s), comm_range=a(cfg.comm_range_m), ground_z=a(cfg.ground_z),
         accel_psd=a(cfg.accel_psd), init_sigma=a(cfg.init_sigma_m),
         init_velocity_sigma=a(cfg.init_velocity_sigma), soft_tau=a(0.05),
-        target=target_model(cfg, dt),
+        target=target_model(cfg, dt), disc=a(disc), disc_on=jnp.asarray(disc_on),
+        rect=a(rect), rect_on=jnp.asarray(rect_on),
         num_steps=int(num_steps) if num_steps is not None else
         max(1, int(round(cfg.duration_s / cfg.interval_s))),
         frame=cams.frame)

@@ -159,7 +159,7 @@ class ChaseParams:
                  "max_curvature", "max_torsion", "safety_radius", "fail_time",
                  "camera", "tilt", "pixel_sigma", "gps_sigma", "dt", "comm_range",
                  "ground_z", "accel_psd", "init_sigma", "init_velocity_sigma",
-                 "soft_tau", "target"],
+                 "soft_tau", "target", "disc", "disc_on", "rect", "rect_on"],
     meta_fields=["num_steps", "frame", "newton_iters"],
 )
 @dataclasses.dataclass(frozen=True)
@@ -181,6 +181,11 @@ class TrackingProblem:
             init_velocity_sigma: prior std of position [m] and velocity [m/s].
         soft_tau: smoothing width of the soft field of view (tuning only).
         target: :class:`TargetModel`.
+        disc, disc_on: obstacles as each UAV sees them at its altitude, discs
+            ``(N, M, 3)`` (centre x, y and radius [m]: a sphere's slice, a
+            circle's footprint) and which are there ``(N, M)``; rect, rect_on:
+            rectangles ``(N, B, 4)`` (x_lo, y_lo, x_hi, y_hi) and ``(N, B)``.
+            The chase keeps ``Rs`` from them (:func:`_obstacle_clear`).
         num_steps: acquisitions per episode (static); frame: ``"rmf"`` or
             ``"frenet"`` (static); newton_iters: Gauss–Newton steps of the rule's
             G² solve (static; 0: nominal magnitudes, the plan made G² by
@@ -208,6 +213,10 @@ class TrackingProblem:
     init_velocity_sigma: jax.Array
     soft_tau: jax.Array
     target: TargetModel
+    disc: jax.Array
+    disc_on: jax.Array
+    rect: jax.Array
+    rect_on: jax.Array
     num_steps: int = 100
     frame: str = "rmf"
     newton_iters: int = 10
@@ -499,10 +508,29 @@ def _scored_bank(orbit, params, pb, wide, est, p, psi, kappa, look, i_v):
     good = (fwd >= 0.25 * look) & (fwd <= 2.0 * look) & (lat <= look)
     vis = vis + good.astype(vis.dtype)
     score = score + jnp.where(orbit, 0.0, params.vis_weight) * vis
-    score = jnp.where(ok, jax.lax.stop_gradient(score), -jnp.inf)
     s = step * jnp.asarray(SEPARATION_TIMES, pre.dtype)
     pts = jax.vmap(plan_points, (0, 0, None))(pre, starts, s)
+    # obstacles: a candidate whose next steps come within Rs (plus half the
+    # sample spacing) of one is not flown (the fallback stays, last resort)
+    clear = _obstacle_clear(pb, i_v, jax.lax.stop_gradient(pts))
+    need = pb.safety_radius[i_v] + 0.5 * step * SEPARATION_TIMES[0]
+    ok = ok & ((clear >= need) | (jnp.arange(K) == K - 1))
+    score = score + jnp.where(clear >= need, 0.0, -100.0 - (need - clear))
+    score = jnp.where(ok, jax.lax.stop_gradient(score), -jnp.inf)
     return pre, starts, score, kchk, jax.lax.stop_gradient(pts)
+
+
+def _obstacle_clear(pb, i, pts):
+    """Least distance [m] of the points ``(K, S, 2)`` from UAV ``i``'s obstacle
+    slices (discs: to the rim; rectangles: Euclidean, 0 inside), per
+    candidate ``(K,)``; ``inf`` without obstacles."""
+    disc, rect = pb.disc[i], pb.rect[i]
+    q = pts[..., None, :]  # (K, S, 1, 2)
+    dd = safe_norm(q - disc[:, :2]) - disc[:, 2]  # (K, S, M)
+    dd = jnp.where(pb.disc_on[i], dd, jnp.inf)
+    gap = jnp.maximum(jnp.maximum(rect[:, :2] - q, q - rect[:, 2:]), 0.0)
+    dr = jnp.where(pb.rect_on[i], safe_norm(gap), jnp.inf)  # (K, S, B)
+    return jnp.minimum(jnp.min(dd, (-1, -2)), jnp.min(dr, (-1, -2)))
 
 
 def _choose(pb, score, pts, alive, force):
