@@ -71,7 +71,9 @@ def _summary(res, path) -> str:
         + (f"{m['min_separation']:.2f} m (margin {m['separation_margin']:.2f} m), "
            if math.isfinite(m["min_separation"]) else "n/a (no two UAVs in flight), ")
         + "max comm distance "
-        f"{m['max_comm_distance']:.1f} m",
+        f"{m['max_comm_distance']:.1f} m"
+        + (f", obstacle clearance margin {m['obstacle_margin']:.3g} m"
+           if "obstacle_margin" in m else ""),
         f"  wrote {path}",
     ])
 
@@ -114,7 +116,8 @@ def run_track(args) -> int:
         try:
             from ._plots import save_figures
 
-            save_figures(res, out, domain=cfg.target.get("domain"))
+            save_figures(res, out, domain=cfg.target.get("domain"),
+                         obstacles=scenario.obstacles)
         except Exception as e:  # a figure must never hide the written result
             msg = " ".join(f"{type(e).__name__}: {e}".splitlines())
             print(f"phjax track: warning: figures not written: {msg}", file=sys.stderr)

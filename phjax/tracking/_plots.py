@@ -9,12 +9,17 @@ import numpy as np
 _COLOURS = ("tab:blue", "black", "tab:green", "tab:purple", "tab:orange")
 
 
-def plot_paths(res, *, run=0, ax=None, domain=None):
-    """UAV flown paths (sampled from their PH pieces) and the target's path."""
+def plot_paths(res, *, run=0, ax=None, domain=None, obstacles=()):
+    """UAV flown paths (sampled from their PH pieces), the target's path and
+    the ``obstacles``' footprints (grey; a 3D obstacle's whole footprint)."""
     import matplotlib.pyplot as plt
+
+    from ..avoidance._plots import _shape
 
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 6))
+    for k, ob in enumerate(obstacles):
+        _shape(ax, ob, color="0.6", alpha=0.6, label="obstacle" if k == 0 else None)
     t = np.linspace(0.0, 1.0, 12)
     from math import comb
 
@@ -78,7 +83,7 @@ def plot_coverage(res, *, run=0, ax=None):
     return ax
 
 
-def save_figures(res, out, *, domain=None) -> list[str]:
+def save_figures(res, out, *, domain=None, obstacles=()) -> list[str]:
     """Write paths.png, errors.png and coverage.png to ``out``; returns the paths."""
     import matplotlib
 
@@ -88,7 +93,8 @@ def save_figures(res, out, *, domain=None) -> list[str]:
     from .._io import save_figure
 
     paths = []
-    for name, fn in (("paths", lambda: plot_paths(res, domain=domain)),
+    for name, fn in (("paths", lambda: plot_paths(res, domain=domain,
+                                                  obstacles=obstacles)),
                      ("errors", lambda: plot_errors(res)),
                      ("coverage", lambda: plot_coverage(res))):
         ax = fn()
