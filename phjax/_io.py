@@ -28,11 +28,11 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "capped_legend",
-    "save_blitted_gif",
     "one_line",
     "prepare_out_dir",
     "print_error",
     "run_verb",
+    "save_blitted_gif",
     "save_figure",
 ]
 

@@ -628,8 +628,8 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
     # (tied to the run's random prior: batched from the start under the runs'
     # vmap, one batching pass of the body)
     # search: the ground distance a camera's narrower half-angle reaches below
-    # the lowest UAV; a target lost for longer than its estimate's spread stays
-    # inside it is searched for on a turning ring (below)
+    # the lowest UAV; a target whose estimate spreads wider than that is
+    # searched for on a turning ring (below)
     half = jnp.minimum(cam.width / (2 * fx), cam.height / (2 * cam.K[1, 1]))
     reach = jnp.min(pb.altitude - pb.ground_z) * half
     carry0 = tied((pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop,
