@@ -31,7 +31,9 @@
 
 The UAVs are the scenario's ``[[vehicles]]`` (dimension 3): the start pose gives
 position, altitude (constant in flight) and heading (its horizontal part);
-``speed`` is the airspeed; ``goal`` is not used by tracking.
+``speed`` is the airspeed; ``goal`` is not used by tracking. The scenario's
+``[[obstacles]]`` are kept clear of, each at the altitudes it spans
+(:func:`obstacle_slices`).
 """
 
 from __future__ import annotations
