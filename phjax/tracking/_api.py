@@ -207,6 +207,9 @@ def _obstacle_clearance(cp, mask, problem, samples=33) -> np.ndarray:
     over the flown pieces ``cp`` ``(R, T, N, S, 6, 2)`` (``mask`` ``(R, T, N,
     S)``), per run ``(R, N)``: dense Bézier samples less half the longest chord
     between them; ``inf`` without obstacles."""
+    mask = np.asarray(mask)
+    if not (np.any(problem.disc_on) or np.any(problem.rect_on)):
+        return np.full((mask.shape[0], mask.shape[2]), np.inf)
     t = np.linspace(0.0, 1.0, samples)[:, None]
     i = np.arange(6)
     basis = np.array([math.comb(5, k) for k in i]) * t**i * (1.0 - t) ** (5 - i)
