@@ -18,6 +18,7 @@ import os
 import numpy as np
 
 from .._io import capped_legend, save_blitted_gif, save_figure
+from ..avoidance._plots import _shape, popup_style
 
 __all__ = ["FIGURES", "save_figures", "save_animation"]
 
@@ -48,36 +49,17 @@ def _target_track(res):
     return t, res.tracking.truth[0, :, :2]
 
 
-def _popup_patch(ob, seen):
-    import matplotlib.patches as mp
-
-    from ..avoidance._plots import popup_style
-
-    kw = popup_style(seen)
-    if ob.is_ball:
-        return mp.Circle(ob.center[:2], ob.radius, **kw)
-    return mp.Rectangle(ob.min[:2], ob.max[0] - ob.min[0], ob.max[1] - ob.min[1],
-                        **kw)
-
-
 def _draw_map(ax, res, *, detected=None):
     """Known obstacles and pop-ups (filled once in ``detected``, all when
     ``None``); returns the pop-ups' obstacles."""
-    import matplotlib.patches as mp
-
     from ..avoidance._simulate import parse_popups
 
     for ob in res.scenario.obstacles:
-        if ob.is_ball:
-            ax.add_patch(mp.Circle(ob.center[:2], ob.radius, color="0.6", alpha=0.6))
-        else:
-            lo, hi = ob.min, ob.max
-            ax.add_patch(mp.Rectangle(lo[:2], hi[0] - lo[0], hi[1] - lo[1],
-                                      color="0.6", alpha=0.6))
+        _shape(ax, ob, color="0.6", alpha=0.6)
     pops = parse_popups(res.scenario.sections.get("popups"), 2,
                         source=res.scenario.name)
     for k, p in enumerate(pops):
-        ax.add_patch(_popup_patch(p.obstacle, detected is None or k in detected))
+        _shape(ax, p.obstacle, **popup_style(detected is None or k in detected))
     return [p.obstacle for p in pops]
 
 
@@ -232,7 +214,7 @@ def save_animation(res, out, *, frames: int = 72, fps: int = 12) -> str:
     det = sorted((e["time_s"], e["obstacle"]) for e in res.events
                  if e["kind"] == "detected")
     pops = _draw_map(ax, res, detected=set())
-    found = [ax.add_patch(_popup_patch(ob, True)) for ob in pops]
+    found = [_shape(ax, ob, **popup_style(True)) for ob in pops]
     colours = [_COLOURS[i % len(_COLOURS)] for i in range(len(tr))]
     flown = [ax.plot([], [], color=c, lw=1.2)[0] for c in colours]
     heads = [ax.plot([], [], "o", color=c, ms=5)[0] for c in colours]
