@@ -320,6 +320,41 @@ def test_the_chase_keeps_clear_of_obstacles_at_its_altitude(scenario, planar):
     np.testing.assert_array_equal(on[:, 0], [True, True, False])
 
 
+def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
+    """The same block as a pop-up of a planar mission appearing at 0.5 s (the
+    free chase overflies it): first seen at that acquisition by a level
+    camera, and every flown piece keeps Rs = 2 m from it (dense check). A
+    sphere over UAV1's start appearing at 5 s (long after UAV1 left) does not
+    count in the flown paths' margin, and one that never appears is never
+    seen."""
+    from helpers import bezier_derivs
+
+    from phjax.avoidance import Popup
+
+    block = Obstacle("box", min=(-8.0, -8.0), max=(8.0, 8.0))
+    start = tuple(scenario.vehicles[0].start.position)
+    late = Obstacle("sphere", center=start, radius=3.0)
+    never = Obstacle("sphere", center=(0.0, 40.0, 45.0), radius=3.0)
+    res = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
+                       key=jr.PRNGKey(1), popups=[Popup(block, 0.5), Popup(late, 5.0),
+                                                  Popup(never, 1e6)])
+    first = {e["popup"]: e for e in res.popup_detections}
+    assert first[0]["time_s"] == 0.5 and 2 not in first
+    assert 1 not in first or first[1]["time_s"] >= 5.0
+    t = np.linspace(0.0, 1.0, 200)
+    least = np.inf
+    for r in range(RUNS):
+        for i in range(2):
+            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
+            q = np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
+            gap = np.maximum(np.maximum(np.array([-8.0, -8.0]) - q, q - 8.0), 0.0)
+            least = min(least, np.linalg.norm(gap, axis=1).min())
+    assert least >= 2.0 - 1e-6
+    m = res.metrics["obstacle_margin"]
+    assert res.metrics["feasible"] and 0.0 <= m <= least - 2.0 + 1e-9
+    assert res.to_dict()["popup_detections"][0]["popup"] == 0
+
+
 def test_uavs_at_one_altitude_keep_their_separation(scenario):
     """Two UAVs at the same altitude closing on the target: the choice keeps
     the sum of their safety radii at every instant (an independent dense check

@@ -13,6 +13,7 @@ from ._replan import avoidance_cost as avoidance_cost
 from ._replan import replan_avoidance as replan_avoidance
 from ._replan import replan_avoidance_batch as replan_avoidance_batch
 from ._simulate import FlightResult as FlightResult
+from ._simulate import Popup as Popup
 from ._simulate import hermite_plan as hermite_plan
 from ._simulate import parse_popups as parse_popups
 from ._simulate import simulate_flight as simulate_flight

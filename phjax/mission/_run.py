@@ -261,9 +261,21 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
                 seen[e["obstacle"]] = (e["lo"], e["hi"])
         footprints = list(scenario.obstacles) + [
             Obstacle("box", min=tuple(lo), max=tuple(hi)) for lo, hi in seen.values()]
-        tracking = track_target(sub, method=cfg.track_method, runs=1,
-                                start_curvature=kap0, footprints=footprints)
+        # the others are pop-ups to the chase too: kept clear of once its
+        # cameras see them
+        from ..avoidance import Popup
+        from ..avoidance._simulate import parse_popups
+
+        pops = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
+        unseen = [k for k in range(len(pops)) if k not in seen]
+        tracking = track_target(
+            sub, method=cfg.track_method, runs=1, start_curvature=kap0,
+            footprints=footprints,
+            popups=[Popup(pops[k].obstacle, max(0.0, pops[k].appears_at_s - th))
+                    for k in unseen])
         times["track"] = time.perf_counter() - t0
+        chase_seen = [_chase_detection(e, unseen[e["popup"]], pops, th)
+                      for e in tracking.popup_detections]
         from ..tracking._config import parse_tracking
 
         tcfg = parse_tracking(sub)
@@ -279,15 +291,15 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
         events.append({"time_s": th, "vehicle": None, "kind": "tracking-started",
                        "trackers": [veh[i].name for i in trackers],
                        "target": tstart.tolist()})
+        events.extend(chase_seen)
         events.append({"time_s": t_res, "vehicle": None, "kind": "tracking-ended",
                        "metrics": tracking.metrics})
 
         t0 = time.perf_counter()
         say("resume: trackers replan to their goals")
-        resume, resume_flight, legs = _resume(scenario, cfg,
-                                              _kept(flight, scenario, keep), trackers,
-                                              [flown[i][-1] for i in trackers], t_res,
-                                              seed)
+        resume, resume_flight, legs = _resume(
+            scenario, cfg, _kept(flight, scenario, keep) + chase_seen, trackers,
+            [flown[i][-1] for i in trackers], t_res, seed)
         times["resume"] = time.perf_counter() - t0
         for j, i in enumerate(trackers):
             flown[i] = flown[i] + legs[j]
@@ -354,6 +366,23 @@ def _failures(plans, groups, veh, replans, tracking, trackers, resume, cert):
         if m is not None and m < 0:
             out.append(f"flown paths: {name} margin {m:.4g} < 0")
     return tuple(out)
+
+
+def _chase_detection(e, k, pops, th):
+    """The mission's ``detected`` event of pop-up ``k`` first seen by the chase
+    (tracking detection ``e``, times from the hand-over ``th``): its footprint's
+    bounding box, which the chase kept clear of from then on."""
+    ob = pops[k].obstacle
+    if ob.is_ball:
+        lo = np.asarray(ob.center[:2]) - ob.radius
+        hi = np.asarray(ob.center[:2]) + ob.radius
+    else:
+        lo, hi = np.asarray(ob.min[:2]), np.asarray(ob.max[:2])
+    return {"time_s": th + e["time_s"], "vehicle": e["vehicle"], "kind": "detected",
+            "obstacle": k, "clearance": None, "center": (0.5 * (lo + hi)).tolist(),
+            "radius": float(0.5 * np.linalg.norm(hi - lo)), "lo": lo.tolist(),
+            "hi": hi.tolist(), "covariance": None, "cooperative": False,
+            "position": e["position"][:2], "stage": "tracking"}
 
 
 def _kept(flight, scenario, keep):

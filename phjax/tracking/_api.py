@@ -80,6 +80,10 @@ class TrackingResult:
             [1/m] of each UAV at the end of its flown path (where the flown pieces
             end): a later planner continues G² from it. A failed UAV's pose is
             where it stopped.
+        popup_detections: run 0's pop-ups seen in the loop, in order: dicts
+            ``{popup, time_s, vehicle, position}`` (``popup``: the index among
+            the scenario's ``[[popups]]`` then the ``popups`` argument;
+            ``position``: the UAV's [m]).
     """
 
     scenario: str
@@ -100,6 +104,7 @@ class TrackingResult:
     headings: np.ndarray | None = None
     vehicles: tuple = ()
     final_pose: np.ndarray | None = None
+    popup_detections: tuple = ()
 
     def to_dict(self, run: int = 0) -> dict:
         """``result.json``: run ``run``'s flown paths in the planner's vehicle
@@ -109,6 +114,7 @@ class TrackingResult:
             "feasible": bool(self.metrics["feasible"]), "params": self.params,
             "runs": int(self.truth.shape[0]), "vehicles": list(self.vehicles),
             "metrics": {k: _num(v) for k, v in self.metrics.items()},
+            "popup_detections": [dict(e) for e in self.popup_detections],
         }
 
 
@@ -206,7 +212,8 @@ def _obstacle_clearance(cp, mask, problem, samples=33) -> np.ndarray:
     """Certified lower bound of each UAV's distance [m] from its obstacle slices
     over the flown pieces ``cp`` ``(R, T, N, S, 6, 2)`` (``mask`` ``(R, T, N,
     S)``), per run ``(R, N)``: dense Bézier samples less half the longest chord
-    between them; ``inf`` without obstacles."""
+    between them; ``inf`` without obstacles. A pop-up counts over the
+    intervals that end after it appears (seen or not)."""
     mask = np.asarray(mask)
     if not (np.any(problem.disc_on) or np.any(problem.rect_on)):
         return np.full((mask.shape[0], mask.shape[2]), np.inf)
@@ -221,11 +228,20 @@ def _obstacle_clearance(cp, mask, problem, samples=33) -> np.ndarray:
     shape = (1, 1, disc.shape[0], 1, 1)
     dd = np.linalg.norm(qd - disc[..., :2].reshape(*shape, -1, 2), axis=-1) \
         - disc[..., 2].reshape(*shape, -1)
-    dd = np.where(np.asarray(problem.disc_on).reshape(*shape, -1), dd, np.inf)
+    T = mask.shape[1]
+    ends = (np.arange(T) + 1.0) * float(problem.dt)
+    pop_from = np.concatenate([[-np.inf], np.asarray(problem.pop_from)])
+
+    def there(on, owner):  # (1, T, N, 1, 1, M): present by the interval's end
+        t0 = pop_from[np.asarray(owner) + 1]  # (N, M)
+        return (np.asarray(on)[None] & (ends[:, None, None] > t0[None])
+                )[None, :, :, None, None, :]
+
+    dd = np.where(there(problem.disc_on, problem.disc_pop), dd, np.inf)
     lo = rect[..., :2].reshape(*shape, -1, 2)
     hi = rect[..., 2:].reshape(*shape, -1, 2)
     dr = np.linalg.norm(np.maximum(np.maximum(lo - qd, qd - hi), 0.0), axis=-1)
-    dr = np.where(np.asarray(problem.rect_on).reshape(*shape, -1), dr, np.inf)
+    dr = np.where(there(problem.rect_on, problem.rect_pop), dr, np.inf)
     d = np.minimum(dd.min(-1), dr.min(-1)).min(-1)  # (R, T, N, S)
     d = np.where(mask, d, np.inf).min(axis=(1, 3))
     return np.where(np.isfinite(d), d - half, d)
@@ -373,7 +389,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                  key=None, params: ChaseParams | None = None, steps: int | None = None,
                  interval_s: float | None = None, record: bool = True,
                  certify: bool = True, start_curvature=None,
-                 footprints=()) -> TrackingResult:
+                 footprints=(), popups=()) -> TrackingResult:
     """Track the scenario's target with its UAVs: Monte-Carlo closed-loop runs.
 
     Args:
@@ -395,6 +411,12 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
             at every altitude (a planar mission's known and located obstacles),
             kept clear of like the scenario's own obstacles (each UAV's chase
             candidates are screened for ``Rs`` at its altitude).
+        popups: :class:`~phjax.avoidance.Popup` obstacles absent from the map
+            (planar prisms of a planar mission, or 3D), with the scenario's own
+            ``[[popups]]``: kept clear of from the step a camera first sees one
+            (a planar one by a level camera, a 3D one by the tracking camera;
+            two facing surface samples in view and range); the flown paths'
+            ``obstacle_margin`` counts each from when it appears.
 
     Returns:
         :class:`TrackingResult`.
@@ -411,7 +433,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     cfg = parse_tracking(scenario)
     problem = tracking_problem(scenario, cfg, num_steps=steps, interval_s=interval_s,
                                start_curvature=start_curvature,
-                               footprints=footprints)
+                               footprints=footprints, popups=popups)
     if interval_s is not None:
         cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
     if params is None:
@@ -478,7 +500,26 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                                    "min_dist", "max_comm", "kappa_flown", "jump",
                                    "alive")},
         metrics=metrics, headings=out.get("heading"), vehicles=tuple(vehicles),
-        final_pose=final_pose)
+        final_pose=final_pose,
+        popup_detections=_popup_detections(out, problem, scenario.vehicle_names))
+
+
+def _popup_detections(out, problem, names) -> tuple:
+    """``{popup, time_s, vehicle, position}`` of each pop-up's first sighting
+    in run 0 (``out["popup_seen"]`` ``(R, T, N, P)``), in time order."""
+    seen = out["popup_seen"][0]
+    start = np.concatenate([np.asarray(problem.start),
+                            np.asarray(problem.altitude)[:, None]], -1)
+    ends = out["end_pose"][0]  # the pose at each step's end: the next one's start
+    res = []
+    for j in range(seen.shape[-1]):
+        hit = np.argwhere(seen[:, :, j])
+        if hit.size:
+            k, i = (int(x) for x in hit[0])
+            pos = start[i] if k == 0 else np.append(ends[k - 1, i, :2], start[i, 2])
+            res.append({"popup": j, "time_s": k * float(problem.dt),
+                        "vehicle": names[i], "position": pos.tolist()})
+    return tuple(sorted(res, key=lambda e: e["time_s"]))
 
 
 def _final_pose(out, problem) -> np.ndarray:

@@ -54,7 +54,7 @@ def _error(msg) -> int:
     return EXIT_BAD_INPUT
 
 
-def _summary(res, path) -> str:
+def _summary(res, path, num_popups=0) -> str:
     m = res.metrics
     status = "FEASIBLE" if m["feasible"] else "INFEASIBLE"
     conv = m["convergence_time_s"]
@@ -74,6 +74,10 @@ def _summary(res, path) -> str:
         f"{m['max_comm_distance']:.1f} m"
         + (f", obstacle clearance margin {m['obstacle_margin']:.3g} m"
            if "obstacle_margin" in m else ""),
+        *([f"  pop-ups seen: {len(res.popup_detections)}/{num_popups} ("
+           + (", ".join(f"#{e['popup']} by {e['vehicle']} at {e['time_s']:.1f} s"
+                        for e in res.popup_detections) or "none") + ")"]
+          if num_popups else []),
         f"  wrote {path}",
     ])
 
@@ -111,17 +115,20 @@ def run_track(args) -> int:
 
     key = None if args.seed is None else jr.PRNGKey(args.seed)
     res = track_target(scenario, method=args.method, runs=args.runs, key=key)
+    from ..avoidance._simulate import parse_popups
+
+    popups = parse_popups(scenario.sections.get("popups"), 3, source=scenario.name)
     path = save_tracking_result(res, os.path.join(out, "result.json"))
     if not args.no_figures:
         try:
             from ._plots import save_figures
 
             save_figures(res, out, domain=cfg.target.get("domain"),
-                         obstacles=scenario.obstacles)
+                         obstacles=scenario.obstacles, popups=popups)
         except Exception as e:  # a figure must never hide the written result
             msg = " ".join(f"{type(e).__name__}: {e}".splitlines())
             print(f"phjax track: warning: figures not written: {msg}", file=sys.stderr)
-    print(_summary(res, path))
+    print(_summary(res, path, len(popups)))
     return EXIT_FEASIBLE if res.metrics["feasible"] else EXIT_INFEASIBLE
 
 

@@ -33,7 +33,9 @@ The UAVs are the scenario's ``[[vehicles]]`` (dimension 3): the start pose gives
 position, altitude (constant in flight) and heading (its horizontal part);
 ``speed`` is the airspeed; ``goal`` is not used by tracking. The scenario's
 ``[[obstacles]]`` are kept clear of, each at the altitudes it spans
-(:func:`obstacle_slices`).
+(:func:`obstacle_slices`), and its ``[[popups]]`` (obstacles absent from the
+map, as in the avoidance scenarios) from the acquisition at which a camera
+first sees one.
 """
 
 from __future__ import annotations
@@ -156,6 +158,9 @@ def parse_tracking(scenario: Scenario) -> TrackingConfig:
         ctx.fail("dimension", "tracking needs a 3D scenario (UAV altitudes), got "
                  f"{scenario.dimension}")
     cams = parse_cameras(scenario.sections.get("cameras"), source=source)
+    from ..avoidance._simulate import parse_popups
+
+    parse_popups(scenario.sections.get("popups"), scenario.dimension, source=source)
     target = _parse_target(ctx, scenario.sections.get("target"))
     data = ctx.table("tracking", scenario.sections.get("tracking", {}))
     ctx.keys("tracking", data, _TRACKING_KEYS)
@@ -264,47 +269,92 @@ def obstacle_slices(obstacles, altitudes, footprints=()):
     its height range holds the altitude, and every planar ``footprints``
     obstacle (circle or box, at every altitude: the planar mission's). The
     capacities are buckets (at least 1), so similar scenes share compiles."""
+    disc, disc_on, _, rect, rect_on, _ = _slices(obstacles, altitudes, footprints)
+    return disc, disc_on, rect, rect_on
+
+
+def _planar(ob) -> bool:
+    return len(ob.center if ob.is_ball else ob.min) == 2
+
+
+def _slices(obstacles, altitudes, footprints=(), popups=()):
+    """:func:`obstacle_slices` of the mapped ``obstacles`` and ``footprints``
+    and then of the ``popups`` (planar or 3D obstacles), with each slice's
+    pop-up index (``(N, M)``, ``(N, B)`` int; -1: a mapped obstacle)."""
     from ..planning._compile import bucket_capacity
 
     n = len(altitudes)
     discs, rects = [], []
-    for ob in obstacles:
+    tagged = [(ob, -1) for ob in obstacles] + [(ob, -1) for ob in footprints] + [
+        (ob, j) for j, ob in enumerate(popups)]
+    for k, (ob, j) in enumerate(tagged):
+        flat = k >= len(obstacles) and (j < 0 or _planar(ob))
         if ob.is_ball:
+            if flat:
+                discs.append(([(*ob.center[:2], ob.radius, True)] * n, j))
+                continue
             cz = ob.center[2]
-            discs.append([(ob.center[0], ob.center[1],
-                           math.sqrt(max(ob.radius**2 - (h - cz) ** 2, 0.0)),
-                           abs(h - cz) < ob.radius) for h in altitudes])
+            discs.append(([(ob.center[0], ob.center[1],
+                            math.sqrt(max(ob.radius**2 - (h - cz) ** 2, 0.0)),
+                            abs(h - cz) < ob.radius) for h in altitudes], j))
+        elif flat:
+            rects.append(([(*ob.min[:2], *ob.max[:2], True)] * n, j))
         else:
-            rects.append([(*ob.min[:2], *ob.max[:2], ob.min[2] <= h <= ob.max[2])
-                          for h in altitudes])
-    for ob in footprints:
-        if ob.is_ball:
-            discs.append([(*ob.center[:2], ob.radius, True)] * n)
-        else:
-            rects.append([(*ob.min[:2], *ob.max[:2], True)] * n)
+            rects.append(([(*ob.min[:2], *ob.max[:2], ob.min[2] <= h <= ob.max[2])
+                           for h in altitudes], j))
 
     def pack(items, width):
         cap = bucket_capacity(len(items))
         arr = np.zeros((n, cap, width))
         on = np.zeros((n, cap), bool)
-        for j, per in enumerate(items):
+        owner = np.full((n, cap), -1, np.int32)
+        for j, (per, pop) in enumerate(items):
+            owner[:, j] = pop
             for i, row in enumerate(per):
                 arr[i, j], on[i, j] = row[:width], row[width]
-        return arr, on
+        return arr, on, owner
 
     return (*pack(discs, 3), *pack(rects, 4))
 
 
+def popup_samples(popups, cams: CameraConfig, vehicles):
+    """Surface samples of pop-up obstacles for the chase's cameras: points and
+    outward normals ``(P, S, 3)`` (spaced as the avoidance stage's samples,
+    each padded to the largest count with never-facing points), their
+    appearance times ``(P,)`` [s] and whether each is planar ``(P,)`` (a prism
+    standing at every altitude, seen by the level obstacle camera of a planar
+    mission; a 3D obstacle is seen by the tracking camera)."""
+    from ..avoidance._simulate import _boundary_points, sample_spacing
+
+    P = len(popups)
+    if P == 0:
+        return np.zeros((0, 1, 3)), np.zeros((0, 1, 3)), np.zeros(0), np.zeros(0, bool)
+    planar = np.array([_planar(p.obstacle) for p in popups])
+    pts, nrm = [], []
+    for p, flat in zip(popups, planar, strict=True):
+        dim = 2 if flat else 3
+        a, b = _boundary_points(p.obstacle, dim, sample_spacing(cams, vehicles, dim))
+        pts.append(a)
+        nrm.append(b)
+    S = max(len(a) for a in pts)
+    pad = lambda a, z: np.concatenate([a, np.repeat(a[:1] * z, S - len(a), 0)])  # noqa: E731
+    return (np.stack([pad(a, 1.0) for a in pts]), np.stack([pad(b, 0.0) for b in nrm]),
+            np.array([float(p.appears_at_s) for p in popups]), planar)
+
+
 def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
                      num_steps: int | None = None, interval_s: float | None = None,
-                     start_curvature=None, footprints=(), dtype=None
+                     start_curvature=None, footprints=(), popups=(), dtype=None
                      ) -> TrackingProblem:
     """The fixed-shape :class:`TrackingProblem` of a scenario.
 
     ``start_curvature``: ``(N,)`` signed curvatures [1/m] of the UAVs' incoming
     paths at their start poses (default 0), validated by :func:`check_start_curvature`.
     The scenario's obstacles, and the planar ``footprints`` (circles and boxes
-    standing at every altitude), are kept clear of (:func:`obstacle_slices`).
+    standing at every altitude), are kept clear of (:func:`obstacle_slices`);
+    the scenario's ``[[popups]]`` and the ``popups``
+    (:class:`~phjax.avoidance.Popup`, planar or 3D) from the step a camera
+    first sees them (:func:`popup_samples`).
     """
     cfg = parse_tracking(scenario) if cfg is None else cfg
     if interval_s is not None:
@@ -315,8 +365,14 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
     heads = [math.atan2(v.start.direction[1], v.start.direction[0]) for v in vs]
     fail = {name: t for name, t in cfg.failures}
     cams = cfg.cameras
-    disc, disc_on, rect, rect_on = obstacle_slices(
-        scenario.obstacles, [v.start.position[2] for v in vs], footprints)
+    from ..avoidance._simulate import parse_popups
+
+    pops = parse_popups(scenario.sections.get("popups"), scenario.dimension,
+                        source=scenario.name) + tuple(popups)
+    disc, disc_on, disc_pop, rect, rect_on, rect_pop = _slices(
+        scenario.obstacles, [v.start.position[2] for v in vs], footprints,
+        [p.obstacle for p in pops])
+    pop_pts, pop_nrm, pop_from, pop_planar = popup_samples(pops, cams, vs)
     return TrackingProblem(
         start=a([v.start.position[:2] for v in vs]), heading=a(heads),
         start_curvature=a(check_start_curvature(scenario, start_curvature)),
@@ -331,7 +387,9 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
         accel_psd=a(cfg.accel_psd), init_sigma=a(cfg.init_sigma_m),
         init_velocity_sigma=a(cfg.init_velocity_sigma), soft_tau=a(0.05),
         target=target_model(cfg, dt), disc=a(disc), disc_on=jnp.asarray(disc_on),
-        rect=a(rect), rect_on=jnp.asarray(rect_on),
+        rect=a(rect), rect_on=jnp.asarray(rect_on), disc_pop=jnp.asarray(disc_pop),
+        rect_pop=jnp.asarray(rect_pop), pop_pts=a(pop_pts), pop_nrm=a(pop_nrm),
+        pop_from=a(pop_from), pop_planar=jnp.asarray(pop_planar),
         num_steps=int(num_steps) if num_steps is not None else
         max(1, int(round(cfg.duration_s / cfg.interval_s))),
         frame=cams.frame)

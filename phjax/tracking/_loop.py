@@ -159,7 +159,9 @@ class ChaseParams:
                  "max_curvature", "max_torsion", "safety_radius", "fail_time",
                  "camera", "tilt", "pixel_sigma", "gps_sigma", "dt", "comm_range",
                  "ground_z", "accel_psd", "init_sigma", "init_velocity_sigma",
-                 "soft_tau", "target", "disc", "disc_on", "rect", "rect_on"],
+                 "soft_tau", "target", "disc", "disc_on", "rect", "rect_on",
+                 "disc_pop", "rect_pop", "pop_pts", "pop_nrm", "pop_from",
+                 "pop_planar"],
     meta_fields=["num_steps", "frame", "newton_iters"],
 )
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +188,16 @@ class TrackingProblem:
             circle's footprint) and which are there ``(N, M)``; rect, rect_on:
             rectangles ``(N, B, 4)`` (x_lo, y_lo, x_hi, y_hi) and ``(N, B)``.
             The chase keeps ``Rs`` from them (:func:`_obstacle_clear`).
+        disc_pop, rect_pop: ``(N, M)``, ``(N, B)`` int, the pop-up each slice
+            belongs to (-1: a mapped obstacle, always kept clear of); a pop-up's
+            slices count from the step a camera first sees it.
+        pop_pts, pop_nrm: pop-ups' surface samples and outward normals
+            ``(P, S, 3)`` (zero normal: padding, never seen); pop_from ``(P,)``
+            [s] when each appears; pop_planar ``(P,)``: a prism of a planar
+            mission, seen by a level camera in the plane ``z = 0`` (else the
+            tracking camera at the UAV's altitude sees it). A pop-up is seen
+            when two of its samples facing a live UAV are inside that camera's
+            field of view and range.
         num_steps: acquisitions per episode (static); frame: ``"rmf"`` or
             ``"frenet"`` (static); newton_iters: Gauss–Newton steps of the rule's
             G² solve (static; 0: nominal magnitudes, the plan made G² by
@@ -217,6 +229,12 @@ class TrackingProblem:
     disc_on: jax.Array
     rect: jax.Array
     rect_on: jax.Array
+    disc_pop: jax.Array
+    rect_pop: jax.Array
+    pop_pts: jax.Array
+    pop_nrm: jax.Array
+    pop_from: jax.Array
+    pop_planar: jax.Array
     num_steps: int = 100
     frame: str = "rmf"
     newton_iters: int = 10
@@ -468,11 +486,12 @@ SEPARATION_BUFFER = 0.2
 SEPARATION_SWEEPS = 2
 
 
-def _scored_bank(orbit, params, pb, wide, est, p, psi, kappa, look, i_v):
+def _scored_bank(orbit, params, pb, wide, known, est, p, psi, kappa, look, i_v):
     """The candidate bank of one UAV with its scores (``-inf`` where the
     curvature screen fails; the relaxing fallback always passes), the screened
     ``max |κ|`` and the plans' positions at :data:`SEPARATION_TIMES`
-    ``(K, S, 2)``. ``wide``: the swarm orbits (:func:`wide_turning`)."""
+    ``(K, S, 2)``. ``wide``: the swarm orbits (:func:`wide_turning`); ``known``
+    ``(P,)``: the pop-ups seen so far."""
     sub = _agent(pb, i_v)
     pre, starts, m = _candidates(orbit, params, sub, est, p, psi, kappa, look, wide)
     K = pre.shape[0]
@@ -512,7 +531,7 @@ def _scored_bank(orbit, params, pb, wide, est, p, psi, kappa, look, i_v):
     pts = jax.vmap(plan_points, (0, 0, None))(pre, starts, s)
     # obstacles: a candidate whose next steps come within Rs (plus half the
     # sample spacing) of one is not flown (the fallback stays, last resort)
-    clear = _obstacle_clear(pb, i_v, jax.lax.stop_gradient(pts))
+    clear = _obstacle_clear(pb, i_v, jax.lax.stop_gradient(pts), known)
     need = pb.safety_radius[i_v] + 0.5 * step * SEPARATION_TIMES[0]
     ok = ok & ((clear >= need) | (jnp.arange(K) == K - 1))
     score = score + jnp.where(clear >= need, 0.0, -100.0 - (need - clear))
@@ -520,17 +539,42 @@ def _scored_bank(orbit, params, pb, wide, est, p, psi, kappa, look, i_v):
     return pre, starts, score, kchk, jax.lax.stop_gradient(pts)
 
 
-def _obstacle_clear(pb, i, pts):
+def _obstacle_clear(pb, i, pts, known):
     """Least distance [m] of the points ``(K, S, 2)`` from UAV ``i``'s obstacle
-    slices (discs: to the rim; rectangles: Euclidean, 0 inside), per
+    slices (discs: to the rim; rectangles: Euclidean, 0 inside) that are there
+    and mapped or seen (``known`` ``(P,)``: the pop-ups seen so far), per
     candidate ``(K,)``; ``inf`` without obstacles."""
     disc, rect = pb.disc[i], pb.rect[i]
+    seen = jnp.concatenate([jnp.ones(1, bool), known])  # index 0: mapped
     q = pts[..., None, :]  # (K, S, 1, 2)
     dd = safe_norm(q - disc[:, :2]) - disc[:, 2]  # (K, S, M)
-    dd = jnp.where(pb.disc_on[i], dd, jnp.inf)
+    dd = jnp.where(pb.disc_on[i] & seen[pb.disc_pop[i] + 1], dd, jnp.inf)
     gap = jnp.maximum(jnp.maximum(rect[:, :2] - q, q - rect[:, 2:]), 0.0)
-    dr = jnp.where(pb.rect_on[i], safe_norm(gap), jnp.inf)  # (K, S, B)
+    dr = jnp.where(pb.rect_on[i] & seen[pb.rect_pop[i] + 1], safe_norm(gap),
+                   jnp.inf)  # (K, S, B)
     return jnp.minimum(jnp.min(dd, (-1, -2)), jnp.min(dr, (-1, -2)))
+
+
+def _popup_views(pb, psi, kappa, c, R, alive, t):
+    """Which live UAV sees which appeared pop-up at time ``t`` ``(N, P)``: two
+    of its samples facing the camera inside the field of view and range (a
+    planar pop-up: the level camera in the plane ``z = 0``; else the tracking
+    camera at poses ``R`` ``(N, 3, 3)``, centres ``c`` ``(N, 3)``)."""
+    cam, dt = pb.camera, c.dtype
+    pts, nrm = pb.pop_pts[None], pb.pop_nrm[None]  # (1, P, S, 3)
+    zr = jnp.asarray(10.0, dt)
+
+    def sees(Rv, cv):
+        cb = cv[:, None, None]
+        vis = _fov(cam, Rv[:, None, None], cb, pts, pb.soft_tau, zr, soft=False)
+        facing = jnp.sum(nrm * (cb - pts), -1) > 0
+        return jnp.sum((vis & facing).astype(jnp.int32), -1) >= 2  # (N, P)
+
+    R0 = camera_pose_from_frame(_path_frame(psi, kappa, pb.frame),
+                                jnp.zeros((), dt))
+    c0 = c.at[:, 2].set(0.0)
+    seen = jnp.where(pb.pop_planar, sees(R0, c0), sees(R, c))
+    return seen & alive[:, None] & (t >= pb.pop_from)
 
 
 def _choose(pb, score, pts, alive, force):
@@ -633,11 +677,11 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
     half = jnp.minimum(cam.width / (2 * fx), cam.height / (2 * cam.K[1, 1]))
     reach = jnp.min(pb.altitude - pb.ground_z) * half
     carry0 = tied((pb.start, pb.heading, pb.start_curvature, x0, P0, tstate, k_loop,
-                   jnp.zeros((), dt_)), e0[0])
+                   jnp.zeros((), dt_), jnp.zeros(pb.pop_from.shape, bool)), e0[0])
 
     def body(carry, xs):
         k, force_k = xs
-        p, psi, kappa, x, P, ts, key, phase = carry
+        p, psi, kappa, x, P, ts, key, phase, known = carry
         t = k * pb.dt
         tpos, tvel = target_state(pb.target, ts, t)
         truth = jnp.concatenate([tpos, tvel])
@@ -648,6 +692,10 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         vis = _fov(cam, R, c, X, pb.soft_tau, zr, soft=False) & alive
         soft = _fov(cam, R, c, X, pb.soft_tau, zr, soft=True) * alive
         uv, _, _ = _project(cam, R, c, X)
+        # pop-up obstacles: each counts for the chase from the step a camera
+        # first sees it (this step's plans on keep clear of it)
+        pop_seen = _popup_views(pb, psi, kappa, c, R, alive, t)
+        known = known | jnp.any(pop_seen, 0)
         key, k1, k2 = jr.split(key, 3)
         uv_n = uv + pb.pixel_sigma * jr.normal(k1, uv.shape, dt_)
         d = _bearing(cam.K, R, uv_n)
@@ -684,7 +732,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
                                     + [jnp.zeros_like(theta)] * 4, -1)
         phase = phase + jnp.where(
             ring > 0, 0.5 * jnp.min(pb.speed) * pb.dt / (ring + reach), 0.0)
-        bank = functools.partial(_scored_bank, orbit, params, pb, wide)
+        bank = functools.partial(_scored_bank, orbit, params, pb, wide, known)
         pre, starts, score, kchk, pts = jax.vmap(bank)(aims, p, psi, kappa, look, idx)
         chosen, separated = _choose(pb, score, pts, alive, force_k)
         pre, starts, kscreen = pre[idx, chosen], starts[idx, chosen], kchk[idx, chosen]
@@ -728,13 +776,14 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
             soft_one=p_one, soft_two=p_two, curv_pen=jnp.sum(curv_excess * alive),
             sep_pen=sep_pen, comm_pen=comm_pen, trace_pos=jnp.trace(P[:3, :3]),
             end_pose=jnp.concatenate([p2, psi2[:, None], kappa2[:, None]], -1),
+            popup_seen=pop_seen,
         )
         if record:
             out.update(truth=truth, mean=x, cov=P, visible=vis, position=c,
                        heading=psi, pieces=pieces, piece_starts=pstarts,
                        piece_mask=pmask & alive[:, None])
         carry = (p2, psi2, kappa2, x, P, target_step(pb.target, ts, pb.dt), key,
-                 phase)
+                 phase, known)
         return carry, out
 
     ks = jnp.arange(pb.num_steps, dtype=dt_)

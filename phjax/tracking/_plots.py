@@ -9,17 +9,23 @@ import numpy as np
 _COLOURS = ("tab:blue", "black", "tab:green", "tab:purple", "tab:orange")
 
 
-def plot_paths(res, *, run=0, ax=None, domain=None, obstacles=()):
+def plot_paths(res, *, run=0, ax=None, domain=None, obstacles=(), popups=()):
     """UAV flown paths (sampled from their PH pieces), the target's path and
-    the ``obstacles``' footprints (grey; a 3D obstacle's whole footprint)."""
+    the ``obstacles``' footprints (grey; a 3D obstacle's whole footprint); the
+    ``popups`` (:class:`~phjax.avoidance.Popup`) red, filled where run 0 saw
+    them."""
     import matplotlib.pyplot as plt
 
-    from ..avoidance._plots import _shape
+    from ..avoidance._plots import _shape, popup_style
 
     if ax is None:
         _, ax = plt.subplots(figsize=(6, 6))
     for k, ob in enumerate(obstacles):
         _shape(ax, ob, color="0.6", alpha=0.6, label="obstacle" if k == 0 else None)
+    seen = {e["popup"] for e in res.popup_detections}
+    for k, p in enumerate(popups):
+        _shape(ax, p.obstacle, **popup_style(k in seen),
+               label="pop-up" if k == 0 else None)
     t = np.linspace(0.0, 1.0, 12)
     from math import comb
 
@@ -83,7 +89,7 @@ def plot_coverage(res, *, run=0, ax=None):
     return ax
 
 
-def save_figures(res, out, *, domain=None, obstacles=()) -> list[str]:
+def save_figures(res, out, *, domain=None, obstacles=(), popups=()) -> list[str]:
     """Write paths.png, errors.png and coverage.png to ``out``; returns the paths."""
     import matplotlib
 
@@ -94,7 +100,8 @@ def save_figures(res, out, *, domain=None, obstacles=()) -> list[str]:
 
     paths = []
     for name, fn in (("paths", lambda: plot_paths(res, domain=domain,
-                                                  obstacles=obstacles)),
+                                                  obstacles=obstacles,
+                                                  popups=popups)),
                      ("errors", lambda: plot_errors(res)),
                      ("coverage", lambda: plot_coverage(res))):
         ax = fn()
