@@ -194,6 +194,28 @@ def test_certificate_catches_violations():
     assert not c["feasible"]
 
 
+def test_certificate_counts_a_popup_from_when_it_appears():
+    """A flies y = 0 at 10 m/s through the spot x = 30 of a pop-up (circle r 2
+    at (30, 0)) at t = 3 s: a breach when it appears at 2 s; when it appears
+    at 4 s only the path from x = 40 counts (distance 8 m, closed form); and
+    one appearing after both arrivals never counts."""
+    pieces = (_line([0, 0], [100, 0], 2), _line([0, 6], [100, 6], 2))
+    dist = {}
+    for at in (2.0, 4.0, 50.0):
+        pop = {"kind": "circle", "center": [30.0, 0.0], "radius": 2.0,
+               "appears_at_s": at}
+        s, cfg = _scenario([40.0, 45.0], popups=[pop])
+        c = certify_mission(s, cfg, pieces)
+        dist[at] = c["popup_clearance"][0]
+    assert dist[2.0] < -3.9  # inside it (distance -2 less Rs 2)
+    h = 10.0 * c["sample_dt_s"] / 2
+    # from x = 40 on: 8 m from its rim (A); B passes it at hypot(0, 6) - 2 = 4 m
+    # before 4 s (not counted), then at least hypot(10, 6) - 2 after
+    np.testing.assert_allclose(dist[4.0], min(8.0, math.hypot(10.0, 6.0) - 2.0)
+                               - 2.0 - h, atol=1e-6)
+    assert dist[50.0] == math.inf
+
+
 def test_atomic_outputs_get_the_umask_mode(tmp_path):
     """Written files are readable like any other (mkstemp's 0600 is not kept)."""
     import os

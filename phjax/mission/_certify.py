@@ -9,9 +9,10 @@ paths actually flown, stage pieces concatenated, with one uniform method:
 - **G² joins**: position, unit-tangent and signed-curvature gaps between
   consecutive segments (tolerance :data:`JOIN_TOL`);
 - **clearance**: distance of the flown planar path to every obstacle (known
-  and pop-up, true geometry; the obstacles are vertical prisms) at arc-length
-  samples ``h`` apart, minus ``h / 2`` (a point between two samples is at most
-  ``h / 2`` from one of them; the distance is 1-Lipschitz), against the safety
+  and pop-up, true geometry; the obstacles are vertical prisms; a pop-up from
+  the instant it appears, ``appears_at_s``) at arc-length samples ``h``
+  apart, minus ``h / 2`` (a point between two samples is at most ``h / 2``
+  from one of them; the distance is 1-Lipschitz), against the safety
   radius; samples whose bound falls short are resampled 100 times finer
   around them (:func:`_certified_min`), so a true margin of a few millimetres
   still certifies;
@@ -161,8 +162,8 @@ def certify_mission(scenario, cfg, paths, *, dt: float = SAMPLE_DT) -> dict:
 
     veh = scenario.vehicles
     n = len(veh)
-    popups = [p.obstacle for p in parse_popups(scenario.sections.get("popups"), 2,
-                                               source=scenario.name)]
+    pops = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
+    popups = [p.obstacle for p in pops]
     known = list(scenario.obstacles)
     alt = np.asarray(cfg.altitudes, float)
     curves, owner = _padded(paths)
@@ -188,13 +189,19 @@ def certify_mission(scenario, cfg, paths, *, dt: float = SAMPLE_DT) -> dict:
         tracks.append((t, pts))
         h = v.speed * dt / 2  # |d distance / d s| <= 1
 
-        def clearance(ob, path=paths[i], seg_len=seg_len, pts=pts, s_arc=s_arc,
-                      h=h, rs=v.safety_radius):
+        def clearance(ob, since=0.0, path=paths[i], seg_len=seg_len, pts=pts,
+                      s_arc=s_arc, h=h, rs=v.safety_radius, t=t, speed=v.speed):
             fn = lambda x: _distance(_positions(path, seg_len, x), ob)  # noqa: E731
-            return _certified_min(fn, s_arc, _distance(pts, ob), h, rs)
+            if since <= 0.0:
+                return _certified_min(fn, s_arc, _distance(pts, ob), h, rs)
+            if since >= t[-1]:  # it appears after the arrival
+                return math.inf
+            # from the instant it appears (an exact first sample, then the grid)
+            x = np.concatenate([[speed * since], s_arc[t > since]])
+            return _certified_min(fn, x, fn(x), h, rs)
 
         d_known = min((clearance(ob) for ob in known), default=math.inf)
-        d_pop = [clearance(ob) for ob in popups]
+        d_pop = [clearance(p.obstacle, p.appears_at_s) for p in pops]
         if d_pop:  # margin: clearance above this vehicle's safety radius
             pop_clear = np.minimum(pop_clear, np.asarray(d_pop) - v.safety_radius)
         clear.append(min([d_known] + d_pop))

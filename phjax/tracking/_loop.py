@@ -529,13 +529,22 @@ def _scored_bank(orbit, params, pb, wide, known, est, p, psi, kappa, look, i_v):
     score = score + jnp.where(orbit, 0.0, params.vis_weight) * vis
     s = step * jnp.asarray(SEPARATION_TIMES, pre.dtype)
     pts = jax.vmap(plan_points, (0, 0, None))(pre, starts, s)
-    # obstacles: a candidate whose next steps come within Rs (plus half the
-    # sample spacing) of one is not flown (the fallback stays, last resort)
-    clear = _obstacle_clear(pb, i_v, jax.lax.stop_gradient(pts), known)
+    # obstacles: a candidate is safe when its next steps keep Rs (plus half the
+    # sample spacing) from every one and, at its end, a turning circle of the
+    # hardest turn primitive (either side) keeps Rs: from there the UAV can
+    # always circle clear. When none is safe, the least violation flies.
+    sg = jax.lax.stop_gradient
+    clear = _obstacle_clear(pb, i_v, sg(pts), known)
     need = pb.safety_radius[i_v] + 0.5 * step * SEPARATION_TIMES[0]
-    ok = ok & ((clear >= need) | (jnp.arange(K) == K - 1))
-    score = score + jnp.where(clear >= need, 0.0, -100.0 - (need - clear))
-    score = jnp.where(ok, jax.lax.stop_gradient(score), -jnp.inf)
+    r = 1.0 / (ARC_FRACTIONS[-1] * kmax)
+    left = sg(heading_vector(he + 0.5 * jnp.pi))  # (K, 2)
+    side = jnp.asarray([1.0, -1.0], pre.dtype)[None, :, None]
+    centres = sg(e)[:, None] + side * r * left[:, None]  # (K, 2, 2)
+    circle = _obstacle_clear(pb, i_v, centres.reshape(2 * K, 1, 2), known) - r
+    loiter = jnp.max(circle.reshape(K, 2), -1)
+    viol = jnp.minimum(clear - need, loiter - pb.safety_radius[i_v])
+    score = jnp.where(viol >= 0, score, -1000.0 + 10.0 * jnp.maximum(viol, -50.0))
+    score = jnp.where(ok, sg(score), -jnp.inf)
     return pre, starts, score, kchk, jax.lax.stop_gradient(pts)
 
 
