@@ -320,6 +320,25 @@ def test_the_chase_keeps_clear_of_obstacles_at_its_altitude(scenario, planar):
     np.testing.assert_array_equal(on[:, 0], [True, True, False])
 
 
+def test_the_chase_turns_away_from_a_wall_between_it_and_the_target(scenario):
+    """A 120 m wall (x in [0, 2]) across the UAVs' way to the target, 25 m
+    ahead: the chase keeps a clear turning circle ahead, so it turns back in
+    time and every flown piece keeps Rs = 2 m from the wall (dense check;
+    the three-step screen alone let the fallback fly through it)."""
+    from helpers import bezier_derivs
+
+    wall = Obstacle("box", min=(0.0, -60.0), max=(2.0, 60.0))
+    res = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
+                       key=jr.PRNGKey(1), footprints=[wall])
+    t = np.linspace(0.0, 1.0, 200)
+    for r in range(RUNS):
+        for i in range(2):
+            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
+            q = np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
+            assert q[:, 0].max() <= -2.0 + 1e-6
+    assert res.metrics["feasible"] and res.metrics["obstacle_margin"] >= 0.0
+
+
 def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
     """The same block as a pop-up of a planar mission appearing at 0.5 s (the
     free chase overflies it): first seen at that acquisition by a level
