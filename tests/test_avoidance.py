@@ -992,3 +992,33 @@ def test_separation_bound_holds_between_samples_and_is_second_order():
             lipschitz = 0.5 * (d[1:] + d[:-1]) - 0.5 * (V + Vj) * h
             assert np.all(bound >= lipschitz - 1e-12)
             assert np.median(gap) < 0.4 * np.median(true_min - first)  # 0.31
+
+
+def test_a_popup_counts_from_when_it_appears_in_the_flight_clearance():
+    """A vehicle flies y = 0 at 10 m/s through the spot x = 30 of a pop-up
+    (circle r 2 at (30, 0)): appearing at 2 s it is a breach (-2 m); at 4 s
+    only x >= 40 counts (8 m, closed form); re-timed to 20 m/s at 1 s it is
+    at x = 70 at 4 s (38 m); appearing after the arrival it never counts."""
+    import types
+
+    import phjax
+    from phjax.avoidance import Popup
+    from phjax.avoidance._simulate import _popup_clearance
+
+    cp = np.linspace([0.0, 0.0], [100.0, 0.0], 6)[None]
+    path = phjax.PHQuintic(jnp.asarray(cp),
+                           jnp.asarray(phjax.preimage_from_control_points(cp)))
+    scen = types.SimpleNamespace(vehicles=(types.SimpleNamespace(speed=10.0),))
+    circle = Obstacle("circle", center=(30.0, 0.0), radius=2.0)
+
+    def clear(at, retimings=(), arrival=10.0):
+        res = types.SimpleNamespace(names=("A",), flown=(path,), retimings=retimings)
+        return _popup_clearance(scen, res, 0, Popup(circle, at), arrival)
+
+    # dense samples: within their spacing (5 cm) of the closed form
+    assert clear(0.0) == pytest.approx(-2.0, abs=0.05)
+    assert clear(2.0) == pytest.approx(-2.0, abs=0.05)
+    assert clear(4.0) == pytest.approx(8.0, abs=1e-9)
+    fast = ({"vehicle": "A", "time_s": 1.0, "speed_from": 10.0, "speed_to": 20.0},)
+    assert clear(4.0, fast, arrival=5.5) == pytest.approx(38.0, abs=1e-9)
+    assert clear(11.0) == float("inf")

@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import types
 
 import jax
 import jax.numpy as jnp
@@ -412,7 +413,8 @@ class FlightResult:
         joins: per replan, ``(vehicle, position gap, tangent gap, curvature gap)``.
         arrival_times: ``(n,)`` [s]; arrival_spread: max - min [s].
         min_clearance: ``(n,)`` true clearance of the flown paths from every
-            obstacle (known and pop-up) minus nothing (distance [m]).
+            obstacle (known, and each pop-up from when it appears) minus
+            nothing (distance [m]).
         feasible: every replan certified and every flown path clear by Rs.
         speeds: ``(n,)`` airspeed of each vehicle on its last piece [m/s].
         retimings: dicts ``{time_s, vehicle, speed_from, speed_to, arrival_s}``,
@@ -800,17 +802,22 @@ def simulate_flight(
             }
         )
     # finish: the rest of every chain is flown
-    out, mins = [], []
-    truths = list(scenario.obstacles) + [p.obstacle for p in popups]
+    out = []
     for i in range(n):
         rest = [chains[i]._seg(j) for j in np.flatnonzero(chains[i].mask)]
         segs = flown[i] + rest
         path = _stack_segments(segs)
         out.append(path)
-        mins.append(_true_clearance(path, truths))
-    for j, p in enumerate(popups):
+    # a pop-up counts from when it appears (where the vehicle is then on)
+    flown_now = types.SimpleNamespace(names=tuple(v.name for v in veh),
+                                      flown=tuple(out), retimings=tuple(retimings))
+    pop_d = np.array([[_popup_clearance(scenario, flown_now, i, p, arrival(i))
+                       for p in popups] for i in range(n)]).reshape(n, len(popups))
+    mins = [min(_true_clearance(out[i], list(scenario.obstacles)),
+                float(np.min(pop_d[i], initial=math.inf))) for i in range(n)]
+    for j in range(len(popups)):
         if j in described:
-            d = [_true_clearance(out[i], [p.obstacle]) for i in range(n)]
+            d = pop_d[:, j]
             i = int(np.argmin(d))
             events.append(
                 {
@@ -979,12 +986,32 @@ def _join_gaps(name, p, u, kap, res):
     )
 
 
-def _true_clearance(path, obstacles, num=2000):
-    """Smallest distance of a chain to exact obstacles (dense samples)."""
-    if not obstacles:
+#: Time step [s] of the dense positions a late pop-up's clearance is taken on.
+POPUP_CLEARANCE_DT = 0.005
+
+
+def _popup_clearance(scenario, res, i, popup, arrival):
+    """Vehicle ``i``'s true clearance from a pop-up over its flight from when
+    the pop-up appears (the whole path for one there from the start): dense
+    timed positions (airspeed and re-timings, :func:`timed_positions`)."""
+    if popup.appears_at_s <= 0.0:
+        return _true_clearance(res.flown[i], [popup.obstacle])
+    if popup.appears_at_s >= arrival:
         return math.inf
-    t = np.linspace(0.0, 1.0, num).astype(path.dtype)
-    pts = np.asarray(_evaluate(path, t)).reshape(-1, path.dim)
+    from ._plots import timed_positions
+
+    times = np.append(np.arange(popup.appears_at_s, arrival, POPUP_CLEARANCE_DT),
+                      arrival)
+    one = types.SimpleNamespace(names=res.names[i:i + 1], flown=res.flown[i:i + 1],
+                                retimings=res.retimings)
+    pts = timed_positions(types.SimpleNamespace(vehicles=scenario.vehicles[i:i + 1]),
+                          one, times)[0]
+    return _point_clearance(pts, [popup.obstacle])
+
+
+def _point_clearance(pts, obstacles):
+    """Smallest distance of points ``(P, dim)`` to exact obstacles (-1 inside
+    a box)."""
     best = math.inf
     for ob in obstacles:
         if ob.is_ball:
@@ -996,3 +1023,12 @@ def _true_clearance(path, obstacles, num=2000):
             d = np.where(inside, -1.0, d)
         best = min(best, float(d.min()))
     return best
+
+
+def _true_clearance(path, obstacles, num=2000):
+    """Smallest distance of a chain to exact obstacles (dense samples)."""
+    if not obstacles:
+        return math.inf
+    t = np.linspace(0.0, 1.0, num).astype(path.dtype)
+    pts = np.asarray(_evaluate(path, t)).reshape(-1, path.dim)
+    return _point_clearance(pts, obstacles)
