@@ -278,6 +278,17 @@ def _np_positions_at_times(res, run, samples=400, per_step=20):
     return out
 
 
+def _flown_xy(res, samples=200):
+    """Dense planar points ``(M, 2)`` of each run's and UAV's flown pieces."""
+    from helpers import bezier_derivs
+
+    t = np.linspace(0.0, 1.0, samples)
+    for r in range(res.pieces.shape[0]):
+        for i in range(res.pieces.shape[2]):
+            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
+            yield np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
+
+
 @pytest.mark.parametrize("planar", [False, True])
 def test_the_chase_keeps_clear_of_obstacles_at_its_altitude(scenario, planar):
     """A block over the target's start (16 m square, 35-55 m high: both UAVs'
@@ -285,7 +296,6 @@ def test_the_chase_keeps_clear_of_obstacles_at_its_altitude(scenario, planar):
     it) would be overflown by the chase: every flown piece keeps Rs = 2 m
     from it (an independent dense check of the pieces), and a sphere that
     misses both altitudes is not in the way."""
-    from helpers import bezier_derivs
 
     from phjax.tracking import obstacle_slices
 
@@ -295,14 +305,8 @@ def test_the_chase_keeps_clear_of_obstacles_at_its_altitude(scenario, planar):
     foot = [Obstacle("box", min=(-8.0, -8.0), max=(8.0, 8.0))] if planar else ()
     res = track_target(Scenario.from_dict(d), method="thesis", runs=RUNS,
                        steps=STEPS, key=jr.PRNGKey(1), footprints=foot)
-    t = np.linspace(0.0, 1.0, 200)
-    least = np.inf
-    for r in range(RUNS):
-        for i in range(2):
-            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
-            q = np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
-            gap = np.maximum(np.maximum(np.array([-8.0, -8.0]) - q, q - 8.0), 0.0)
-            least = min(least, np.linalg.norm(gap, axis=1).min())
+    least = min(np.linalg.norm(np.maximum(np.maximum(-8.0 - q, q - 8.0), 0.0),
+                               axis=1).min() for q in _flown_xy(res))
     assert least >= 2.0 - 1e-6
     # the result's certified margin is a lower bound of the dense one
     m = res.metrics["obstacle_margin"]
@@ -325,17 +329,11 @@ def test_the_chase_turns_away_from_a_wall_between_it_and_the_target(scenario):
     ahead: the chase keeps a clear turning circle ahead, so it turns back in
     time and every flown piece keeps Rs = 2 m from the wall (dense check;
     the three-step screen alone let the fallback fly through it)."""
-    from helpers import bezier_derivs
 
     wall = Obstacle("box", min=(0.0, -60.0), max=(2.0, 60.0))
     res = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
                        key=jr.PRNGKey(1), footprints=[wall])
-    t = np.linspace(0.0, 1.0, 200)
-    for r in range(RUNS):
-        for i in range(2):
-            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
-            q = np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
-            assert q[:, 0].max() <= -2.0 + 1e-6
+    assert max(q[:, 0].max() for q in _flown_xy(res)) <= -2.0 + 1e-6
     assert res.metrics["feasible"] and res.metrics["obstacle_margin"] >= 0.0
 
 
@@ -346,7 +344,6 @@ def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
     sphere over UAV1's start appearing at 5 s (long after UAV1 left) does not
     count in the flown paths' margin, and one that never appears is never
     seen."""
-    from helpers import bezier_derivs
 
     from phjax.avoidance import Popup
 
@@ -360,14 +357,8 @@ def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
     first = {e["popup"]: e for e in res.popup_detections}
     assert first[0]["time_s"] == 0.5 and 2 not in first
     assert 1 not in first or first[1]["time_s"] >= 5.0
-    t = np.linspace(0.0, 1.0, 200)
-    least = np.inf
-    for r in range(RUNS):
-        for i in range(2):
-            cp = res.pieces[r, :, i][res.piece_mask[r, :, i]]
-            q = np.concatenate([bezier_derivs(c, t, 0) for c in cp])[:, :2]
-            gap = np.maximum(np.maximum(np.array([-8.0, -8.0]) - q, q - 8.0), 0.0)
-            least = min(least, np.linalg.norm(gap, axis=1).min())
+    least = min(np.linalg.norm(np.maximum(np.maximum(-8.0 - q, q - 8.0), 0.0),
+                               axis=1).min() for q in _flown_xy(res))
     assert least >= 2.0 - 1e-6
     m = res.metrics["obstacle_margin"]
     assert res.metrics["feasible"] and 0.0 <= m <= least - 2.0 + 1e-9
