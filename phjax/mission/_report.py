@@ -165,6 +165,8 @@ def report_markdown(rep: dict) -> str:
         detail = []
         if e.get("obstacle") is not None:
             detail.append(f"pop-up {e['obstacle']}")
+        if e.get("stage") == "tracking":
+            detail.append("by the chase's camera")
         for key in ("feasible", "reason", "route", "clearance"):
             if e.get(key) not in (None, ""):
                 val = e[key]
