@@ -323,12 +323,15 @@ def popup_samples(popups, cams: CameraConfig, vehicles):
     each padded to the largest count with never-facing points), their
     appearance times ``(P,)`` [s] and whether each is planar ``(P,)`` (a prism
     standing at every altitude, seen by the level obstacle camera of a planar
-    mission; a 3D obstacle is seen by the tracking camera)."""
+    mission; a 3D obstacle is seen by the tracking camera). ``P`` is a bucket
+    (padded with pop-ups that never appear), so similar scenes share compiles;
+    0 without pop-ups."""
     from ..avoidance._simulate import _boundary_points, sample_spacing
+    from ..planning._compile import bucket_capacity
 
-    P = len(popups)
-    if P == 0:
+    if not popups:
         return np.zeros((0, 1, 3)), np.zeros((0, 1, 3)), np.zeros(0), np.zeros(0, bool)
+    P = bucket_capacity(len(popups))
     planar = np.array([_planar(p.obstacle) for p in popups])
     pts, nrm = [], []
     for p, flat in zip(popups, planar, strict=True):
@@ -338,8 +341,14 @@ def popup_samples(popups, cams: CameraConfig, vehicles):
         nrm.append(b)
     S = max(len(a) for a in pts)
     pad = lambda a, z: np.concatenate([a, np.repeat(a[:1] * z, S - len(a), 0)])  # noqa: E731
-    return (np.stack([pad(a, 1.0) for a in pts]), np.stack([pad(b, 0.0) for b in nrm]),
-            np.array([float(p.appears_at_s) for p in popups]), planar)
+    extra = P - len(popups)
+    return (np.concatenate([np.stack([pad(a, 1.0) for a in pts]),
+                            np.zeros((extra, S, 3))]),
+            np.concatenate([np.stack([pad(b, 0.0) for b in nrm]),
+                            np.zeros((extra, S, 3))]),
+            np.concatenate([[float(p.appears_at_s) for p in popups],
+                            np.full(extra, np.inf)]),
+            np.concatenate([planar, np.zeros(extra, bool)]))
 
 
 def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
