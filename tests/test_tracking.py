@@ -365,6 +365,26 @@ def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
     assert res.to_dict()["popup_detections"][0]["popup"] == 0
 
 
+def test_a_popup_located_by_another_vehicle_is_known_from_then(scenario):
+    """The 3D block (35-55 m high) as a pop-up that the near-nadir cameras see
+    only when nearly over it, but located by another vehicle at t = 0: the
+    chase is the one that had it on its map (the same flown pieces), with no
+    sighting needed."""
+    from phjax.avoidance import Popup
+
+    d = scenario.to_dict()
+    block = {"kind": "box", "min": [-8.0, -8.0, 35.0], "max": [8.0, 8.0, 55.0]}
+    d["obstacles"] = [block]
+    mapped = track_target(Scenario.from_dict(d), method="thesis", runs=RUNS,
+                          steps=STEPS, key=jr.PRNGKey(1))
+    ob = Obstacle("box", min=(-8.0, -8.0, 35.0), max=(8.0, 8.0, 55.0))
+    told = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
+                        key=jr.PRNGKey(1), located=[Popup(ob, 0.0)])
+    np.testing.assert_allclose(told.pieces, mapped.pieces, atol=1e-9)
+    np.testing.assert_allclose(told.metrics["obstacle_margin"],
+                               mapped.metrics["obstacle_margin"], atol=1e-9)
+
+
 def test_uavs_at_one_altitude_keep_their_separation(scenario):
     """Two UAVs at the same altitude closing on the target: the choice keeps
     the sum of their safety radii at every instant (an independent dense check

@@ -268,14 +268,25 @@ def run_mission(scenario: Scenario | str | None = None, *, plan_config=None,
 
         pops = parse_popups(scenario.sections.get("popups"), 2, source=scenario.name)
         unseen = [k for k in range(len(pops)) if k not in seen]
+        # and those the other vehicles locate during the chase are shared
+        # with the trackers from then on (the trackers' own later flight
+        # events did not happen: they left those paths)
+        others = {veh[i].name for i in range(n) if i not in trackers}
+        later = {}
+        for e in flight.events:
+            if (e["kind"] == "detected" and e["time_s"] > th and e["vehicle"] in others
+                    and e["obstacle"] in unseen and e["obstacle"] not in later):
+                later[e["obstacle"]] = e["time_s"] - th
         tracking = track_target(
             sub, method=cfg.track_method, runs=1, start_curvature=kap0,
             footprints=footprints,
             popups=[Popup(pops[k].obstacle, max(0.0, pops[k].appears_at_s - th))
-                    for k in unseen])
+                    for k in unseen],
+            located=[Popup(pops[k].obstacle, t) for k, t in later.items()])
         times["track"] = time.perf_counter() - t0
         chase_seen = [_chase_detection(e, unseen[e["popup"]], pops, th)
-                      for e in tracking.popup_detections]
+                      for e in tracking.popup_detections
+                      if e["popup"] < len(unseen)]
         from ..tracking._config import parse_tracking
 
         tcfg = parse_tracking(sub)

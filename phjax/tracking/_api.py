@@ -82,7 +82,7 @@ class TrackingResult:
             where it stopped.
         popup_detections: run 0's pop-ups seen in the loop, in order: dicts
             ``{popup, time_s, vehicle, position}`` (``popup``: the index among
-            the scenario's ``[[popups]]`` then the ``popups`` argument;
+            the scenario's ``[[popups]]``, the ``popups`` then the ``located``;
             ``position``: the UAV's [m]).
     """
 
@@ -389,7 +389,7 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                  key=None, params: ChaseParams | None = None, steps: int | None = None,
                  interval_s: float | None = None, record: bool = True,
                  certify: bool = True, start_curvature=None,
-                 footprints=(), popups=()) -> TrackingResult:
+                 footprints=(), popups=(), located=()) -> TrackingResult:
     """Track the scenario's target with its UAVs: Monte-Carlo closed-loop runs.
 
     Args:
@@ -417,6 +417,9 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
             (a planar one by a level camera, a 3D one by the tracking camera;
             two facing surface samples in view and range); the flown paths'
             ``obstacle_margin`` counts each from when it appears.
+        located: ``Popup`` obstacles located by other vehicles (a mission's
+            swarm), ``appears_at_s`` the time it was: kept clear of from then
+            on, seen or not.
 
     Returns:
         :class:`TrackingResult`.
@@ -433,7 +436,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     cfg = parse_tracking(scenario)
     problem = tracking_problem(scenario, cfg, num_steps=steps, interval_s=interval_s,
                                start_curvature=start_curvature,
-                               footprints=footprints, popups=popups)
+                               footprints=footprints, popups=popups,
+                               located=located)
     if interval_s is not None:
         cfg = dataclasses.replace(cfg, interval_s=float(interval_s))
     if params is None:

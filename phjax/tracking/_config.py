@@ -353,8 +353,8 @@ def popup_samples(popups, cams: CameraConfig, vehicles):
 
 def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
                      num_steps: int | None = None, interval_s: float | None = None,
-                     start_curvature=None, footprints=(), popups=(), dtype=None
-                     ) -> TrackingProblem:
+                     start_curvature=None, footprints=(), popups=(), located=(),
+                     dtype=None) -> TrackingProblem:
     """The fixed-shape :class:`TrackingProblem` of a scenario.
 
     ``start_curvature``: ``(N,)`` signed curvatures [1/m] of the UAVs' incoming
@@ -363,7 +363,9 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
     standing at every altitude), are kept clear of (:func:`obstacle_slices`);
     the scenario's ``[[popups]]`` and the ``popups``
     (:class:`~phjax.avoidance.Popup`, planar or 3D) from the step a camera
-    first sees them (:func:`popup_samples`).
+    first sees them (:func:`popup_samples`); the ``located`` ones (``Popup``
+    whose ``appears_at_s`` is when another vehicle located it) from that time,
+    seen or not.
     """
     cfg = parse_tracking(scenario) if cfg is None else cfg
     if interval_s is not None:
@@ -377,11 +379,13 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
     from ..avoidance._simulate import parse_popups
 
     pops = parse_popups(scenario.sections.get("popups"), scenario.dimension,
-                        source=scenario.name) + tuple(popups)
+                        source=scenario.name) + tuple(popups) + tuple(located)
     disc, disc_on, disc_pop, rect, rect_on, rect_pop = _slices(
         scenario.obstacles, [v.start.position[2] for v in vs], footprints,
         [p.obstacle for p in pops])
     pop_pts, pop_nrm, pop_from, pop_planar = popup_samples(pops, cams, vs)
+    told = np.zeros(len(pop_from), bool)
+    told[len(pops) - len(located):len(pops)] = True
     return TrackingProblem(
         start=a([v.start.position[:2] for v in vs]), heading=a(heads),
         start_curvature=a(check_start_curvature(scenario, start_curvature)),
@@ -399,6 +403,7 @@ def tracking_problem(scenario: Scenario, cfg: TrackingConfig | None = None, *,
         rect=a(rect), rect_on=jnp.asarray(rect_on), disc_pop=jnp.asarray(disc_pop),
         rect_pop=jnp.asarray(rect_pop), pop_pts=a(pop_pts), pop_nrm=a(pop_nrm),
         pop_from=a(pop_from), pop_planar=jnp.asarray(pop_planar),
+        pop_told=jnp.asarray(told),
         num_steps=int(num_steps) if num_steps is not None else
         max(1, int(round(cfg.duration_s / cfg.interval_s))),
         frame=cams.frame)

@@ -161,7 +161,7 @@ class ChaseParams:
                  "ground_z", "accel_psd", "init_sigma", "init_velocity_sigma",
                  "soft_tau", "target", "disc", "disc_on", "rect", "rect_on",
                  "disc_pop", "rect_pop", "pop_pts", "pop_nrm", "pop_from",
-                 "pop_planar"],
+                 "pop_planar", "pop_told"],
     meta_fields=["num_steps", "frame", "newton_iters"],
 )
 @dataclasses.dataclass(frozen=True)
@@ -197,7 +197,8 @@ class TrackingProblem:
             mission, seen by a level camera in the plane ``z = 0`` (else the
             tracking camera at the UAV's altitude sees it). A pop-up is seen
             when two of its samples facing a live UAV are inside that camera's
-            field of view and range.
+            field of view and range; pop_told ``(P,)``: located by another
+            vehicle, known from ``pop_from`` whether seen or not.
         num_steps: acquisitions per episode (static); frame: ``"rmf"`` or
             ``"frenet"`` (static); newton_iters: Gauss–Newton steps of the rule's
             G² solve (static; 0: nominal magnitudes, the plan made G² by
@@ -235,6 +236,7 @@ class TrackingProblem:
     pop_nrm: jax.Array
     pop_from: jax.Array
     pop_planar: jax.Array
+    pop_told: jax.Array
     num_steps: int = 100
     frame: str = "rmf"
     newton_iters: int = 10
@@ -704,7 +706,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         # pop-up obstacles: each counts for the chase from the step a camera
         # first sees it (this step's plans on keep clear of it)
         pop_seen = _popup_views(pb, psi, kappa, c, R, alive, t)
-        known = known | jnp.any(pop_seen, 0)
+        known = known | jnp.any(pop_seen, 0) | (pb.pop_told & (t >= pb.pop_from))
         key, k1, k2 = jr.split(key, 3)
         uv_n = uv + pb.pixel_sigma * jr.normal(k1, uv.shape, dt_)
         d = _bearing(cam.K, R, uv_n)
