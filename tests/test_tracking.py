@@ -365,6 +365,26 @@ def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
     assert res.to_dict()["popup_detections"][0]["popup"] == 0
 
 
+def test_obstacle_margin_is_a_tight_lower_bound_near_the_safety_radius(scenario):
+    """A straight 6 m piece 2.05 m beside a box (Rs = 2 m): the coarse bound
+    (33 samples less half their spacing) falls below Rs, so the piece is
+    resampled: the certified distance is within 6 mm below the closed form,
+    and a piece beside a pop-up before it appears does not count."""
+    from phjax.avoidance import Popup
+    from phjax.tracking._api import _obstacle_clearance
+
+    box = Obstacle("box", min=(0.0, 0.0), max=(10.0, 5.0))
+    pb = tracking_problem(scenario, footprints=[box], num_steps=2, popups=[
+        Popup(Obstacle("circle", center=(5.0, -3.05), radius=0.5), 5.0)])
+    line = np.linspace([2.0, -2.05], [8.0, -2.05], 6)  # y = -2.05, x in [2, 8]
+    cp = np.zeros((1, 2, 2, 2, 6, 2))
+    cp[0, :, :, 0] = line
+    mask = np.zeros((1, 2, 2, 2), bool)
+    mask[0, :, :, 0] = True
+    d = _obstacle_clearance(cp, mask, pb)
+    assert np.all(d <= 2.05 + 1e-12) and np.all(d >= 2.05 - 0.006)
+
+
 def test_a_popup_located_by_another_vehicle_is_known_from_then(scenario):
     """The 3D block (35-55 m high) as a pop-up that the near-nadir cameras see
     only when nearly over it, but located by another vehicle at t = 0: the

@@ -208,43 +208,61 @@ def _certify(pieces, starts, mask):
     return kmax.max(axis=(1, 3)), energy.sum(axis=(1, 3)), jump, cp, ok
 
 
-def _obstacle_clearance(cp, mask, problem, samples=33) -> np.ndarray:
+def _obstacle_clearance(cp, mask, problem, samples=33, refine=16) -> np.ndarray:
     """Certified lower bound of each UAV's distance [m] from its obstacle slices
     over the flown pieces ``cp`` ``(R, T, N, S, 6, 2)`` (``mask`` ``(R, T, N,
-    S)``), per run ``(R, N)``: dense Bézier samples less half the longest chord
-    between them; ``inf`` without obstacles. A pop-up counts over the
-    intervals that end after it appears (seen or not)."""
+    S)``), per run ``(R, N)``; ``inf`` without obstacles. Per piece: the least
+    distance of ``samples`` Bézier samples less half the longest arc between
+    two of them (its chord, grown by the curvature bound: the distance is
+    1-Lipschitz); a piece whose bound falls below ``Rs`` is resampled
+    ``refine`` times finer. A pop-up counts over the intervals that end after
+    it appears (seen or not)."""
     mask = np.asarray(mask)
+    R, T, N, _ = mask.shape
+    out = np.full((R, N), np.inf)
     if not (np.any(problem.disc_on) or np.any(problem.rect_on)):
-        return np.full((mask.shape[0], mask.shape[2]), np.inf)
-    t = np.linspace(0.0, 1.0, samples)[:, None]
-    i = np.arange(6)
-    basis = np.array([math.comb(5, k) for k in i]) * t**i * (1.0 - t) ** (5 - i)
-    q = np.einsum("mk,rtnskd->rtnsmd", basis, np.asarray(cp))  # (R, T, N, S, m, 2)
-    chord = np.linalg.norm(np.diff(q, axis=-2), axis=-1)
-    half = 0.5 * float(np.max(np.where(mask[..., None], chord, 0.0), initial=0.0))
+        return out
+    cp = np.asarray(cp)
     disc, rect = np.asarray(problem.disc), np.asarray(problem.rect)
-    qd = q[..., None, :]  # (R, T, N, S, m, 1, 2)
-    shape = (1, 1, disc.shape[0], 1, 1)
-    dd = np.linalg.norm(qd - disc[..., :2].reshape(*shape, -1, 2), axis=-1) \
-        - disc[..., 2].reshape(*shape, -1)
-    T = mask.shape[1]
+    kmax = np.asarray(problem.max_curvature)
+    rs = np.asarray(problem.safety_radius)
     ends = (np.arange(T) + 1.0) * float(problem.dt)
     pop_from = np.concatenate([[-np.inf], np.asarray(problem.pop_from)])
 
-    def there(on, owner):  # (1, T, N, 1, 1, M): present by the interval's end
+    def there(on, owner):  # (T, N, M): present by the interval's end
         t0 = pop_from[np.asarray(owner) + 1]  # (N, M)
-        return (np.asarray(on)[None] & (ends[:, None, None] > t0[None])
-                )[None, :, :, None, None, :]
+        return np.asarray(on)[None] & (ends[:, None, None] > t0[None])
 
-    dd = np.where(there(problem.disc_on, problem.disc_pop), dd, np.inf)
-    lo = rect[..., :2].reshape(*shape, -1, 2)
-    hi = rect[..., 2:].reshape(*shape, -1, 2)
-    dr = np.linalg.norm(np.maximum(np.maximum(lo - qd, qd - hi), 0.0), axis=-1)
-    dr = np.where(there(problem.rect_on, problem.rect_pop), dr, np.inf)
-    d = np.minimum(dd.min(-1), dr.min(-1)).min(-1)  # (R, T, N, S)
-    d = np.where(mask, d, np.inf).min(axis=(1, 3))
-    return np.where(np.isfinite(d), d - half, d)
+    on_d = there(problem.disc_on, problem.disc_pop)
+    on_r = there(problem.rect_on, problem.rect_pop)
+    idx = np.argwhere(mask)  # (K, 4): run, step, UAV, piece
+    tk, nk = idx[:, 1], idx[:, 2]
+
+    def lower(pieces, tk, nk, m):  # (K,) lower bounds over the pieces
+        t = np.linspace(0.0, 1.0, m)[:, None]
+        i = np.arange(6)
+        basis = np.array([math.comb(5, k) for k in i]) * t**i * (1.0 - t) ** (5 - i)
+        q = np.einsum("mk,Kkd->Kmd", basis, pieces)  # (K, m, 2)
+        chord = np.max(np.linalg.norm(np.diff(q, axis=1), axis=-1), axis=1)
+        arc = chord * (1.0 + (kmax[nk] * chord) ** 2 / 12.0)
+        dc = disc[nk][:, None]  # (K, 1, M, 3)
+        dd = np.linalg.norm(q[:, :, None] - dc[..., :2], axis=-1) - dc[..., 2]
+        dd = np.where(on_d[tk, nk][:, None], dd, np.inf)
+        rc = rect[nk][:, None]  # (K, 1, B, 4)
+        qd = q[:, :, None]
+        dr = np.linalg.norm(np.maximum(np.maximum(rc[..., :2] - qd, qd - rc[..., 2:]),
+                                       0.0), axis=-1)
+        dr = np.where(on_r[tk, nk][:, None], dr, np.inf)
+        d = np.minimum(dd.min(axis=(1, 2)), dr.min(axis=(1, 2)))
+        return np.where(np.isfinite(d), d - 0.5 * arc, d)
+
+    lb = lower(cp[tuple(idx.T)], tk, nk, samples)
+    fine = np.flatnonzero(lb < rs[nk])
+    if fine.size:
+        lb[fine] = np.maximum(lb[fine], lower(cp[tuple(idx[fine].T)], tk[fine],
+                                              nk[fine], samples * refine))
+    np.minimum.at(out, (idx[:, 0], nk), lb)
+    return out
 
 
 def _speed(pre):
