@@ -432,9 +432,10 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         popups: :class:`~phjax.avoidance.Popup` obstacles absent from the map
             (planar prisms of a planar mission, or 3D), with the scenario's own
             ``[[popups]]``: kept clear of from the step a camera first sees one
-            (a planar one by a level camera, a 3D one by the tracking camera;
-            two facing surface samples in view and range); the flown paths'
-            ``obstacle_margin`` counts each from when it appears.
+            (by a level obstacle camera looking where the UAV flies, as in
+            the avoidance stage; two facing surface samples in view and
+            range); the flown paths' ``obstacle_margin`` counts each from when
+            it appears.
         located: ``Popup`` obstacles located by other vehicles (a mission's
             swarm), ``appears_at_s`` the time it was: kept clear of from then
             on, seen or not.

@@ -322,10 +322,9 @@ def popup_samples(popups, cams: CameraConfig, vehicles):
     outward normals ``(P, S, 3)`` (spaced as the avoidance stage's samples,
     each padded to the largest count with never-facing points), their
     appearance times ``(P,)`` [s] and whether each is planar ``(P,)`` (a prism
-    standing at every altitude, seen by the level obstacle camera of a planar
-    mission; a 3D obstacle is seen by the tracking camera). ``P`` is a bucket
-    (padded with pop-ups that never appear), so similar scenes share compiles;
-    0 without pop-ups."""
+    standing at every altitude, its samples in the plane ``z = 0``). ``P`` is a
+    bucket (padded with pop-ups that never appear), so similar scenes share
+    compiles; 0 without pop-ups."""
     from ..avoidance._simulate import _boundary_points, sample_spacing
     from ..planning._compile import bucket_capacity
 

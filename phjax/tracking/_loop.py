@@ -57,6 +57,7 @@ from ..perception._coverage import coverage_probability
 from ..perception._kalman import constant_velocity_model, kalman_predict, kalman_update
 from ..perception._triangulation import _triangulate
 from ._chase import (
+    _arc_end,
     _end_curvatures,
     _eval_w,
     _kappa_at,
@@ -194,11 +195,12 @@ class TrackingProblem:
         pop_pts, pop_nrm: pop-ups' surface samples and outward normals
             ``(P, S, 3)`` (zero normal: padding, never seen); pop_from ``(P,)``
             [s] when each appears; pop_planar ``(P,)``: a prism of a planar
-            mission, seen by a level camera in the plane ``z = 0`` (else the
-            tracking camera at the UAV's altitude sees it). A pop-up is seen
-            when two of its samples facing a live UAV are inside that camera's
-            field of view and range; pop_told ``(P,)``: located by another
-            vehicle, known from ``pop_from`` whether seen or not.
+            mission (its samples and the camera in the plane ``z = 0``). A
+            pop-up is seen when two of its samples facing a live UAV are
+            inside the field of view and range of a level obstacle camera
+            looking where the UAV flies (:func:`_popup_views`); pop_told
+            ``(P,)``: located by another vehicle, known from ``pop_from``
+            whether seen or not.
         num_steps: acquisitions per episode (static); frame: ``"rmf"`` or
             ``"frenet"`` (static); newton_iters: Gauss–Newton steps of the rule's
             G² solve (static; 0: nominal magnitudes, the plan made G² by
@@ -532,22 +534,51 @@ def _scored_bank(orbit, params, pb, wide, known, est, p, psi, kappa, look, i_v):
     s = step * jnp.asarray(SEPARATION_TIMES, pre.dtype)
     pts = jax.vmap(plan_points, (0, 0, None))(pre, starts, s)
     # obstacles: a candidate is safe when its next steps keep Rs (plus half the
-    # sample spacing) from every one and, at its end, a turning circle of the
-    # hardest turn primitive (either side) keeps Rs: from there the UAV can
-    # always circle clear. When none is safe, the least violation flies.
+    # sample spacing) from every one and an escape stays open after the step
+    # it flies: the hardest turn primitive to one side (:func:`_escapes`)
+    # keeps them too, so the UAV can always circle clear. When none is safe,
+    # the least violation flies.
     sg = jax.lax.stop_gradient
     clear = _obstacle_clear(pb, i_v, sg(pts), known)
     need = pb.safety_radius[i_v] + 0.5 * step * SEPARATION_TIMES[0]
+    escape = _escapes(pb, i_v, sg(pre), sg(starts), step, need, known)
     r = 1.0 / (ARC_FRACTIONS[-1] * kmax)
     left = sg(heading_vector(he + 0.5 * jnp.pi))  # (K, 2)
     side = jnp.asarray([1.0, -1.0], pre.dtype)[None, :, None]
     centres = sg(e)[:, None] + side * r * left[:, None]  # (K, 2, 2)
     circle = _obstacle_clear(pb, i_v, centres.reshape(2 * K, 1, 2), known) - r
-    loiter = jnp.max(circle.reshape(K, 2), -1)
-    viol = jnp.minimum(clear - need, loiter - pb.safety_radius[i_v])
+    loiter = jnp.max(circle.reshape(K, 2), -1) - pb.safety_radius[i_v]
+    viol = jnp.minimum(jnp.minimum(clear - need, escape), loiter)
     score = jnp.where(viol >= 0, score, -1000.0 + 10.0 * jnp.maximum(viol, -50.0))
     score = jnp.where(ok, sg(score), -jnp.inf)
     return pre, starts, score, kchk, jax.lax.stop_gradient(pts)
+
+
+def _escapes(pb, i, pre, starts, step, need, known):
+    """Per candidate plan ``(K,)``, the margin [m] (``>= 0``: open) of the
+    better of two escapes from its pose after one step ``(p1, ψ1, κ1)``: the
+    hardest turn primitive to that side, its curvature eased from ``κ1`` to
+    ``±0.85 κmax`` over 1.5 steps (the arcs of the mean curvatures, sampled
+    at half and the whole ease, keep ``need``), then held on its circle
+    (keeping ``Rs``); ``inf`` without obstacles. The primitive is in the next
+    step's bank, so an open escape stays flyable."""
+    kmax = pb.max_curvature[i]
+    p1, h1, k1 = jax.vmap(plan_pose, (0, 0, None))(pre, starts, step)  # (K, 2), (K,)
+    ease = 1.5 * step
+    c = jnp.asarray([1.0, -1.0], pre.dtype) * ARC_FRACTIONS[-1] * kmax  # (2,)
+
+    arc = jax.vmap(_arc_end, (0, 0, 0, None))
+
+    def side(cs):
+        mid, _ = arc(p1, h1, 0.25 * (3.0 * k1 + cs), 0.5 * ease)
+        end, he = arc(p1, h1, 0.5 * (k1 + cs), ease)
+        centre = end + heading_vector(he + jnp.sign(cs) * 0.5 * jnp.pi) / jnp.abs(cs)
+        on_way = _obstacle_clear(pb, i, jnp.stack([mid, end], 1), known) - need
+        ring = (_obstacle_clear(pb, i, centre[:, None], known) - 1.0 / jnp.abs(cs)
+                - pb.safety_radius[i])
+        return jnp.minimum(on_way, ring)
+
+    return jnp.maximum(side(c[0]), side(c[1]))
 
 
 def _obstacle_clear(pb, i, pts, known):
@@ -566,25 +597,23 @@ def _obstacle_clear(pb, i, pts, known):
     return jnp.minimum(jnp.min(dd, (-1, -2)), jnp.min(dr, (-1, -2)))
 
 
-def _popup_views(pb, psi, kappa, c, R, alive, t):
+def _popup_views(pb, psi, kappa, c, alive, t):
     """Which live UAV sees which appeared pop-up at time ``t`` ``(N, P)``: two
-    of its samples facing the camera inside the field of view and range (a
-    planar pop-up: the level camera in the plane ``z = 0``; else the tracking
-    camera at poses ``R`` ``(N, 3, 3)``, centres ``c`` ``(N, 3)``)."""
+    of its samples facing the camera inside the field of view and range of a
+    level obstacle camera looking where the UAV flies (the avoidance stage's;
+    the tracking camera looks down at the target), centres ``c`` ``(N, 3)``
+    (a planar pop-up: in the plane ``z = 0`` of its samples)."""
     cam, dt = pb.camera, c.dtype
     pts, nrm = pb.pop_pts[None], pb.pop_nrm[None]  # (1, P, S, 3)
     zr = jnp.asarray(10.0, dt)
-
-    def sees(Rv, cv):
-        cb = cv[:, None, None]
-        vis = _fov(cam, Rv[:, None, None], cb, pts, pb.soft_tau, zr, soft=False)
-        facing = jnp.sum(nrm * (cb - pts), -1) > 0
-        return jnp.sum((vis & facing).astype(jnp.int32), -1) >= 2  # (N, P)
-
     R0 = camera_pose_from_frame(_path_frame(psi, kappa, pb.frame),
-                                jnp.zeros((), dt))
-    c0 = c.at[:, 2].set(0.0)
-    seen = jnp.where(pb.pop_planar, sees(R0, c0), sees(R, c))
+                                jnp.zeros((), dt))[:, None, None]
+    flat = c.at[:, 2].set(0.0)
+    cb = jnp.where(pb.pop_planar[None, :, None, None], flat[:, None, None],
+                   c[:, None, None])  # (N, P, 1, 3)
+    vis = _fov(cam, R0, cb, pts, pb.soft_tau, zr, soft=False)
+    facing = jnp.sum(nrm * (cb - pts), -1) > 0
+    seen = jnp.sum((vis & facing).astype(jnp.int32), -1) >= 2  # (N, P)
     return seen & alive[:, None] & (t >= pb.pop_from)
 
 
@@ -705,7 +734,7 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
         uv, _, _ = _project(cam, R, c, X)
         # pop-up obstacles: each counts for the chase from the step a camera
         # first sees it (this step's plans on keep clear of it)
-        pop_seen = _popup_views(pb, psi, kappa, c, R, alive, t)
+        pop_seen = _popup_views(pb, psi, kappa, c, alive, t)
         known = known | jnp.any(pop_seen, 0) | (pb.pop_told & (t >= pb.pop_from))
         key, k1, k2 = jr.split(key, 3)
         uv_n = uv + pb.pixel_sigma * jr.normal(k1, uv.shape, dt_)
