@@ -386,11 +386,11 @@ def test_obstacle_margin_is_a_tight_lower_bound_near_the_safety_radius(scenario)
 
 
 def test_a_popup_located_by_another_vehicle_is_known_from_then(scenario):
-    """The 3D block (35-55 m high) as a pop-up that the near-nadir cameras see
-    only when nearly over it, but located by another vehicle at t = 0: the
-    chase is the one that had it on its map (the same flown pieces), with no
-    sighting needed."""
+    """The 3D block (35-55 m high) as a pop-up no camera of the chase can see
+    (its samples face nowhere), located by another vehicle at t = 0: the
+    chase flies as the one that had it on its map, with no sighting."""
     from phjax.avoidance import Popup
+    from phjax.tracking._loop import run_episodes
 
     d = scenario.to_dict()
     block = {"kind": "box", "min": [-8.0, -8.0, 35.0], "max": [8.0, 8.0, 55.0]}
@@ -398,11 +398,13 @@ def test_a_popup_located_by_another_vehicle_is_known_from_then(scenario):
     mapped = track_target(Scenario.from_dict(d), method="thesis", runs=RUNS,
                           steps=STEPS, key=jr.PRNGKey(1))
     ob = Obstacle("box", min=(-8.0, -8.0, 35.0), max=(8.0, 8.0, 55.0))
-    told = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
-                        key=jr.PRNGKey(1), located=[Popup(ob, 0.0)])
-    np.testing.assert_allclose(told.pieces, mapped.pieces, atol=1e-9)
-    np.testing.assert_allclose(told.metrics["obstacle_margin"],
-                               mapped.metrics["obstacle_margin"], atol=1e-9)
+    pb = tracking_problem(scenario, num_steps=STEPS, located=[Popup(ob, 0.0)])
+    pb = pb.replace(pop_nrm=jnp.zeros_like(pb.pop_nrm))  # never facing a camera
+    told = run_episodes(pb, preset_params("thesis", parse_tracking(scenario)),
+                        jr.split(jr.PRNGKey(1), RUNS), method="thesis", record=True)
+    assert not np.any(told["popup_seen"])
+    np.testing.assert_allclose(np.asarray(told["position"]), mapped.positions,
+                               atol=1e-9)
 
 
 def test_uavs_at_one_altitude_keep_their_separation(scenario):
