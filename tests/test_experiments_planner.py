@@ -65,3 +65,27 @@ def test_rotation_study_plans_congruent_copies(dim):
         rot[:2, :2] = [[c, -n], [n, c]]
         np.testing.assert_allclose(points(s), p0 @ rot.T, atol=1e-12)
         np.testing.assert_allclose(dirs(s), u0 @ rot.T, atol=1e-12)
+
+
+def test_rounding_study_plans_translated_copies():
+    """The rounding study's copies are its base scenario translated along x by
+    exactly the listed nanometres (same headings and bounds), so any spread it
+    reports is the planner's, not the scenarios'."""
+    import numpy as np
+
+    mod = _load("planner_rounding")
+    assert mod.SHIFTS[0] == 0.0 and max(map(abs, mod.SHIFTS)) < 1e-8
+    base = mod.scenario(0.0)
+    for shift in mod.SHIFTS[1:]:
+        s = mod.scenario(shift)
+        for v, w in zip(s.vehicles, base.vehicles, strict=True):
+            for a, b in ((v.start, w.start), (v.goal, w.goal)):
+                # to the rounding of a ~100 m coordinate (its ulp 1.4e-14 m)
+                np.testing.assert_allclose(
+                    np.subtract(a.position, b.position), [shift, 0.0], atol=3e-14
+                )
+                np.testing.assert_array_equal(a.direction, b.direction)
+            assert (v.max_curvature, v.safety_radius) == (
+                w.max_curvature,
+                w.safety_radius,
+            )
