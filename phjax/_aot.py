@@ -7,16 +7,9 @@ function from Python: for the planner's solver that is most of a warm start
 CPU). :func:`compile_cached` keeps the lowered program on disk as a
 :mod:`jax.export` artifact keyed by the function's name, the arguments' tree,
 shapes and dtypes, the phjax sources, and the JAX version, backend and the
-settings that change a trace, and the host's CPU. The file also holds the
-compiled executable (:mod:`jax.experimental.serialize_executable`): a hit
-loads that directly, without tracing, lowering or the compilation cache's
-lookup (lowering the exported program again took about 2 s of a warm
-``phjax mission``); where the executable cannot be loaded, or its first run
-fails, the exported program is compiled through the compilation cache. Only
-an executable XLA compiled in this process is stored: one the compilation
-cache loaded misses its kernels when serialised again. Each version of the
-sources has its own folder; another version's folder unused for a week is
-removed.
+settings that change a trace; a hit loads it and compiles (through the
+compilation cache) without tracing. Each version of the sources has its own
+folder; another version's folder unused for a week is removed.
 
 It is off until :func:`enable` names a folder (the compilation cache does this).
 Anything unusual (several devices, a write or read failure, an unpicklable tree)
@@ -30,7 +23,6 @@ import functools
 import hashlib
 import os
 import pickle
-import zlib
 
 import jax
 
@@ -112,7 +104,6 @@ def _key(name, treedef, leaves) -> str:
             ]
         ),
         _sources_digest(),
-        _machine_digest(),
     ]
     return hashlib.sha256("\0".join(parts).encode()).hexdigest()[:40]
 
@@ -125,57 +116,14 @@ def _single_device(leaves) -> bool:
     return len(jax.devices()) == 1
 
 
-@functools.lru_cache(maxsize=1)
-def _machine_digest() -> str:
-    """The host's CPU model and instruction-set flags: a stored executable is
-    machine code for this CPU and is never loaded on another."""
-    import platform
-
-    h = hashlib.sha256(platform.machine().encode())
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith(("model name", "flags", "Features")):
-                    h.update(line.encode())
-                    if line.startswith(("flags", "Features")):
-                        break
-    except OSError:
-        h.update(platform.processor().encode())
-    return h.hexdigest()
-
-
 def _load(path: str):
-    """``(out_tree, exported, executable or None)`` from ``path``, or None."""
     try:
         with open(path, "rb") as f:
-            out_tree, exported, payload = pickle.load(f)
+            out_tree, exported = pickle.load(f)
         if not isinstance(exported, jax.export.Exported):
             return None
-        return out_tree, exported, payload
+        return out_tree, exported
     except Exception:  # a torn or stale file: trace instead
-        return None
-
-
-def _executable(payload):
-    """The compiled program stored in ``payload``, or None where it cannot be
-    loaded (it is then compiled from the exported program)."""
-    if payload is None:
-        return None
-    try:
-        from jax.experimental.serialize_executable import deserialize_and_load
-
-        return deserialize_and_load(*pickle.loads(zlib.decompress(payload)))
-    except Exception:
-        return None
-
-
-def _stored(compiled):
-    """``compiled``'s executable as bytes (None where it cannot be serialised)."""
-    try:
-        from jax.experimental.serialize_executable import serialize
-
-        return zlib.compress(pickle.dumps(serialize(compiled)), 1)
-    except Exception:
         return None
 
 
@@ -201,16 +149,7 @@ def compile_cached(name, fn, args):
         return fn.lower(*args).compile()
     path = os.path.join(folder, _key(name, treedef, leaves) + ".jaxexport")
     hit = _load(path) if os.path.exists(path) else None
-    if hit is not None:
-        out_tree, exported, payload = hit
-        exe = _executable(payload)
-        if exe is not None:  # neither traced nor lowered nor compiled
-
-            def again():
-                return _compile(path, out_tree, exported, leaves, store=True)
-
-            return _caller(out_tree, exe, again)
-    else:
+    if hit is None:
         trees = []  # the output tree, recorded while exporting
 
         def flat(*xs):
@@ -229,67 +168,24 @@ def compile_cached(name, fn, args):
         except Exception:  # not exportable (a host callback, ...): plain jit
             return fn.lower(*args).compile()
         out_tree = trees[0]
-    exe = _compile(path, out_tree, exported, leaves, store=hit is None)
-    return _caller(out_tree, exe)
-
-
-#: persistent compilation cache hits counted in this process (see _compile)
-_CACHE_HITS = [0]
-
-
-@functools.lru_cache(maxsize=1)
-def _count_cache_hits() -> None:
-    def listen(event, **kwargs):
-        if event.endswith("/compilation_cache/cache_hits"):
-            _CACHE_HITS[0] += 1
-
-    jax.monitoring.register_event_listener(listen)
-
-
-def _compile(path, out_tree, exported, leaves, *, store: bool):
-    """Compile ``exported`` for ``leaves`` (through the compilation cache) and
-    write ``path``: the exported program, and its executable where XLA
-    compiled it here. An executable the compilation cache loaded is not
-    stored: serialised again it misses its kernels (running it fails with
-    "Function ... not found"), so a later process compiles through that cache
-    as before. ``store`` False: write only with an executable to add."""
-    _count_cache_hits()
-    hits = _CACHE_HITS[0]
-    compiled = jax.jit(exported.call).lower(*leaves).compile()
-    payload = _stored(compiled) if _CACHE_HITS[0] == hits else None
-    if store or payload is not None:
         try:
             # the Exported itself (its serialize() needs flatbuffers, which is
-            # not a dependency) and the executable; the key pins the JAX
-            # version and the machine that read them; the VJP hook is a
-            # closure and is not needed to call it
+            # not a dependency); the key pins the JAX version that reads it;
+            # the VJP hook is a closure and is not needed to call it
             blob = pickle.dumps(
-                (out_tree, dataclasses.replace(exported, _get_vjp=None), payload)
+                (out_tree, dataclasses.replace(exported, _get_vjp=None))
             )
             atomic_write_bytes(path, blob)
         except (OSError, pickle.PicklingError, TypeError, AttributeError):
             pass
-    return compiled
-
-
-def _caller(out_tree, compiled, again=None):
-    """``compiled`` with ``out_tree``'s outputs. With ``again`` (a loaded
-    executable), the first call waits for its result, and where it fails the
-    program is compiled by ``again()`` and the call repeated."""
-    state = {"exe": compiled, "again": again}
+    else:
+        out_tree, exported = hit
+    compiled = jax.jit(exported.call).lower(*leaves).compile()
 
     def call(*a):
-        leaves = jax.tree_util.tree_leaves(a)
-        if state["again"] is not None:
-            try:
-                out = jax.block_until_ready(state["exe"](*leaves))
-            except jax.errors.JaxRuntimeError:
-                state["exe"] = state["again"]()
-                out = state["exe"](*leaves)
-            state["again"] = None
-        else:
-            out = state["exe"](*leaves)
-        return jax.tree_util.tree_unflatten(out_tree, out)
+        return jax.tree_util.tree_unflatten(
+            out_tree, compiled(*jax.tree_util.tree_leaves(a))
+        )
 
     return call
 

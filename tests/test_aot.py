@@ -22,18 +22,9 @@ SCRIPT = textwrap.dedent(
     import jax
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
-    import numpy as np
-    from jax import monitoring
     from phjax import _aot
 
-    traces, compiles, hits = [], [], []
-    monitoring.register_event_duration_secs_listener(
-        lambda name, secs, **kw: compiles.append(name)
-        if "backend_compile" in name else None
-    )
-    monitoring.register_event_listener(
-        lambda name, **kw: hits.append(name) if name.endswith("cache_hits") else None
-    )
+    traces = []
 
     def f(x, n, y, *, mode="a"):
         traces.append(1)  # runs once per trace, never when the program is loaded
@@ -42,17 +33,10 @@ SCRIPT = textwrap.dedent(
 
     if sys.argv[1] != "off":
         _aot.enable(sys.argv[1])
-    if len(sys.argv) > 2:  # and JAX's persistent compilation cache
-        jax.config.update("jax_compilation_cache_dir", sys.argv[2])
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     g = _aot.jit(f, static_argnums=1, static_argnames="mode")
-    x = np.linspace(0.0, 1.0, 7)  # NumPy: no eager JAX program of its own
-    out = g(x, 3, 2.0, mode="b")
-    out2 = g(x, 3, 2.0, mode="b")  # in-process: no trace
-    print(json.dumps({"traces": len(traces), "compiles": len(compiles),
-                      "hits": len(hits),
-                      "z": out["z"].tolist(),
+    out = g(jnp.linspace(0.0, 1.0, 7), 3, 2.0, mode="b")
+    out2 = g(jnp.linspace(0.0, 1.0, 7), 3, 2.0, mode="b")  # in-process: no trace
+    print(json.dumps({"traces": len(traces), "z": out["z"].tolist(),
                       "n": int(out["n"]), "dtype": str(out2["z"].dtype)}))
     """
 )
@@ -64,10 +48,10 @@ def _files(root):
     )
 
 
-def _run(arg, *more):
+def _run(arg):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     p = subprocess.run(
-        [sys.executable, "-c", SCRIPT, arg, *more],
+        [sys.executable, "-c", SCRIPT, arg],
         capture_output=True,
         text=True,
         env=env,
@@ -75,8 +59,7 @@ def _run(arg, *more):
     )
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
-    hits = out.pop("hits")
-    return (out.pop("traces"), out.pop("compiles")), out, hits
+    return out.pop("traces"), out
 
 
 def test_second_process_loads_the_traced_program(tmp_path):
@@ -84,9 +67,7 @@ def test_second_process_loads_the_traced_program(tmp_path):
     first = _run(cache)
     second = _run(cache)
     plain = _run("off")
-    # traces, and XLA compiles: the second process loads the stored executable
-    assert first[0][0] == 1 and second[0][0] == 0 and plain[0][0] == 1
-    assert first[0][1] >= 1 and second[0][1] == 0 and plain[0][1] >= 1
+    assert first[0] == 1 and second[0] == 0 and plain[0] == 1  # traces
     assert first[1] == second[1] == plain[1]  # bitwise the same results
     assert second[1]["dtype"] == "float64" and second[1]["n"] == 3
     # one program, in the folder of this version of the sources
@@ -96,59 +77,7 @@ def test_second_process_loads_the_traced_program(tmp_path):
     with open(path, "r+b") as f:
         f.truncate(40)
     torn = _run(cache)
-    assert torn[0] == (1, first[0][1]) and torn[1] == plain[1]
-    # an executable that cannot be loaded: the exported program is compiled
-    # (not traced again) and the executable stored anew
-    import pickle
-
-    with open(path, "rb") as f:
-        out_tree, exported, _ = pickle.load(f)
-    with open(path, "wb") as f:
-        pickle.dump((out_tree, exported, b"not an executable"), f)
-    stale = _run(cache)
-    assert stale[0] == (0, first[0][1]) and stale[1] == plain[1]
-    assert _run(cache)[0] == (0, 0)
-
-
-def test_an_executable_from_the_compilation_cache_is_not_stored(tmp_path):
-    """Where XLA's compile was a hit of JAX's persistent cache, the loaded
-    executable is not stored (serialised again it misses its kernels and
-    fails to run): the next process compiles the exported program through
-    that cache, untraced, with the same results."""
-    import pickle
-
-    xla = str(tmp_path / "xla")
-    plain = _run("off")
-    filled = _run(str(tmp_path / "a"), xla)  # fills the compilation cache
-    first = _run(str(tmp_path / "b"), xla)  # compiled by a cache hit
-    (path,) = _files(tmp_path / "b")
-    with open(path, "rb") as f:
-        assert pickle.load(f)[2] is None  # no executable stored
-    (path_a,) = _files(tmp_path / "a")
-    with open(path_a, "rb") as f:
-        assert pickle.load(f)[2] is not None  # XLA compiled it there: stored
-    second = _run(str(tmp_path / "b"), xla)
-    assert filled[2] == 0 and first[2] == 1 and second[2] == 1  # cache hits
-    assert first[0][0] == 1 and second[0][0] == 0  # traces
-    assert first[1] == second[1] == plain[1]
-
-
-def test_a_loaded_executable_that_fails_to_run_is_compiled_again(
-    tmp_path, monkeypatch
-):
-    monkeypatch.setitem(_aot._STATE, "dir", str(tmp_path))
-    assert _aot.jit(_plus_one)(np.zeros(2)).tolist() == [1.0, 1.0]
-    runs = []
-
-    class Broken:  # loads, but its kernels are missing
-        def __call__(self, *args):
-            runs.append(1)
-            raise jax.errors.JaxRuntimeError("NOT_FOUND: Function f not found")
-
-    monkeypatch.setattr(_aot, "_executable", lambda payload: Broken())
-    g = _aot.jit(_plus_one)  # a new wrapper: the file is read again
-    assert g(np.ones(2)).tolist() == [2.0, 2.0] and runs == [1]
-    assert g(np.ones(2)).tolist() == [2.0, 2.0] and runs == [1]  # compiled now
+    assert torn[0] == 1 and torn[1] == plain[1]
 
 
 def _scaled(x, k):
