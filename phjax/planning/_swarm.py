@@ -141,11 +141,17 @@ def _num_devices(devices=None) -> int:
 
 
 def _pad_batch(tree, n_pad: int):
+    """The batch padded with copies of its last entry, on the host (NumPy: an
+    eager ``jnp`` op would compile a program per shape; the callers place the
+    result on the devices)."""
     if n_pad == 0:
         return tree
-    return jax.tree_util.tree_map(
-        lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], n_pad, axis=0)], axis=0), tree
-    )
+
+    def pad(x):
+        x = np.asarray(x)
+        return np.concatenate([x, np.repeat(x[-1:], n_pad, axis=0)], axis=0)
+
+    return jax.tree_util.tree_map(pad, tree)
 
 
 def _shard(tree, devices=None):
@@ -517,7 +523,7 @@ def _plan_arrays(
         curves, segm = run(("thesis", a), thesis_solver, (probp, cfg_r))
         cert = certified(curves, segm, probp)
         return _unpadded(curves, segm, cert, nb, 0, clock)
-    n1 = _shard(jnp.ones((nb + n_pad, a), dtype=jnp.int32), devices)
+    n1 = _shard(np.ones((nb + n_pad, a), dtype=np.int32), devices)
     if k_max == 1:
         args = (probp, n1, cfg_r)
         curves, segm, params = run(("grad1",), lambda: batched_solver(1, False), args)
@@ -525,7 +531,7 @@ def _plan_arrays(
         # one compiled solver for both stages: stage 1 is the chain solver with
         # single segments (capacity k_max) and no chain starts
         init0 = _shard(_dummy_init(prob, nb + n_pad, k_max), devices)
-        no = _shard(jnp.zeros((nb + n_pad,), bool), devices)
+        no = _shard(np.zeros((nb + n_pad,), bool), devices)
         args = (probp, n1, cfg_r, init0, no)
         curves, segm, params = run(
             ("grad", k_max), lambda: batched_solver(k_max, True), args
@@ -554,7 +560,7 @@ def _plan_arrays(
             _pad_batch(jax.tree_util.tree_map(jnp.asarray, init), pad2), devices
         )
         nseg_p = _shard(_pad_batch(jnp.asarray(nseg), pad2), devices)
-        yes = _shard(jnp.ones((m + pad2,), bool), devices)
+        yes = _shard(np.ones((m + pad2,), bool), devices)
         args2 = (sub_p, nseg_p, cfg_r, init_p, yes)
         curves2, segm2, _ = run(
             ("grad", k_max), lambda: batched_solver(k_max, True), args2
@@ -687,7 +693,7 @@ def _dummy_init(prob: SwarmProblem, n: int, k_max: int):
 
     a, dim = prob.start.shape[1:]
     dt = prob.start.dtype
-    z = lambda *shape: jnp.zeros((n, a) + shape, dt)  # noqa: E731
+    z = lambda *shape: np.zeros((n, a) + shape, dt)  # noqa: E731 (host: placed by _shard)
     curves = PHQuintic(z(6, dim), z(3, 2 if dim == 2 else 4))
     params = ChainParams(
         log_gains=z(2),
