@@ -616,6 +616,9 @@ def _merged(base, new, rows, prob, cfg_r, devices, *, prefer_shorter: bool):
     (the certified plan, both certified: the shorter where ``prefer_shorter``;
     none: the larger smallest margin). Swarms whose vehicles came from both
     plans are certified again."""
+    # the problem on the host: indexing device arrays swarm by swarm compiled
+    # a slicing program per shape
+    prob = jax.tree_util.tree_map(np.asarray, prob)
     cp, pre = base["curves"].control_points, base["curves"].preimage
     sm, cert = base["segment_mask"], base["certificate"]
     c2, cert2 = new["curves"], new["certificate"]
