@@ -545,7 +545,7 @@ def _plan_arrays(
         say(f"  chains (up to {k_max} segments) for {int(chained.sum())} vehicle(s)")
         bad = np.flatnonzero(chained.any(axis=-1))
         nseg = np.where(chained[bad], k_max, 1).astype(np.int32)
-        sub = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[bad]), prob)
+        sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[bad], prob)
         init = (
             jax.tree_util.tree_map(lambda x: np.asarray(x)[bad][:, :, 0], curves),
             jax.tree_util.tree_map(lambda x: np.asarray(x)[bad], params),
@@ -556,10 +556,9 @@ def _plan_arrays(
         size = nb + n_pad if nb <= 8 else min(nb + n_pad, bucket_capacity(m))
         pad2 = size - m + ((-size) % ndev)
         sub_p = _shard(_pad_batch(sub, pad2), devices)
-        init_p = _shard(
-            _pad_batch(jax.tree_util.tree_map(jnp.asarray, init), pad2), devices
-        )
-        nseg_p = _shard(_pad_batch(jnp.asarray(nseg), pad2), devices)
+        # host arrays, placed on the devices by _shard
+        init_p = _shard(_pad_batch(init, pad2), devices)
+        nseg_p = _shard(_pad_batch(nseg, pad2), devices)
         yes = _shard(np.ones((m + pad2,), bool), devices)
         args2 = (sub_p, nseg_p, cfg_r, init_p, yes)
         curves2, segm2, _ = run(
