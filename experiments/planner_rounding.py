@@ -1,15 +1,24 @@
-"""How much a plan moves when its poses move by a rounding-sized amount.
+"""How much a plan moves when its input moves by a rounding-sized amount.
 
 Two planar pose pairs (chains of up to 3 segments, the tests' ``_PAIRS``: 100 m
 apart, so each vehicle is planned alone) are planned at the defaults, then
-again with every pose translated by a few nanometres along x. The geometry is
-the same to 1e-9 m, so a planner that is a smooth function of its input would
-give the same lengths to about 1e-9 relative. ``--refine OUTER INNER`` plans
-with a longer constrained refinement (multiplier updates x L-BFGS iterations)
-instead of the defaults' 12 x 40, to show whether the spread is the
-refinement's unfinished convergence or distinct local optima.
+again in two ways:
 
-Reported: the lengths per shift, each vehicle's relative spread
+* ``translate``: every pose translated by a few nanometres along x (the same
+  geometry to 1e-9 m). The planner solves each swarm in its local frame
+  (relative to its first start, on a 2^-27 m grid), so a translated copy is
+  the same problem and should get the same plan to the last digit.
+* ``goal``: only the goals moved, by 0.1-0.3 micrometres along x: a different
+  problem by a physically meaningless amount. A planner that were a smooth
+  function of its input would give the same lengths to about 1e-8 relative;
+  the spread measures how chaotic the solve is in its input (a restart that
+  lands in another local optimum).
+
+``--refine OUTER INNER`` plans with a longer constrained refinement (multiplier
+updates x L-BFGS iterations) instead of the defaults' 12 x 40, to show whether
+the spread is the refinement's unfinished convergence or distinct local optima.
+
+Reported per mode: the lengths per shift, each vehicle's relative spread
 (max - min) / min, and the largest. Output: one JSON line.
 
 Usage: ``python experiments/planner_rounding.py [--refine OUTER INNER]``.
@@ -29,10 +38,11 @@ PAIRS = (
     ((42.87, 1.68, -98.22), (22.02, 47.73, -20.61)),
     ((102.05, 0.83, -64.13), (104.54, 29.02, -96.35)),
 )
-SHIFTS = (0.0, 1e-9, -2e-9, 3e-9)  # [m] along x
+SHIFTS = (0.0, 1e-9, -2e-9, 3e-9)  # [m] along x, every pose (translate)
+GOAL_SHIFTS = (0.0, 1e-7, -2e-7, 3e-7)  # [m] along x, the goals only (goal)
 
 
-def scenario(shift: float):
+def scenario(shift: float, goal_shift: float = 0.0):
     from phjax.planning import Pose, Scenario, Vehicle
     from phjax.planning._scenario import ScenarioOptions
 
@@ -40,7 +50,7 @@ def scenario(shift: float):
         Vehicle(
             f"U{i}",
             Pose.from_heading((a[0] + shift, a[1]), a[2]),
-            Pose.from_heading((b[0] + shift, b[1]), b[2]),
+            Pose.from_heading((b[0] + shift + goal_shift, b[1]), b[2]),
             1 / 3,
             float("inf"),
             1.0,
@@ -66,22 +76,28 @@ def run(refine=None) -> dict:
             config, refine_outer_steps=refine[0], refine_inner_steps=refine[1]
         )
     t0 = time.perf_counter()
-    lengths, certified = [], []
-    for shift in SHIFTS:
-        r = plan_swarm(scenario(shift), config=config)
-        lengths.append([float(x) for x in np.asarray(r.length)])
-        certified.append(bool(r.feasible))
-    arr = np.asarray(lengths)
-    spread = np.ptp(arr, axis=0) / arr.min(axis=0)
-    return {
-        "refine": list(refine) if refine is not None else "default (12 x 40)",
-        "shifts_m": list(SHIFTS),
-        "lengths_m": [[round(x, 4) for x in row] for row in lengths],
-        "certified": certified,
-        "relative_spread": [float(x) for x in spread],
-        "max_relative_spread": float(spread.max()),
-        "wall_s": time.perf_counter() - t0,
-    }
+    out = {"refine": list(refine) if refine is not None else "default (12 x 40)"}
+    modes = (
+        ("translate", SHIFTS, lambda d: scenario(d)),
+        ("goal", GOAL_SHIFTS, lambda d: scenario(0.0, d)),
+    )
+    for mode, shifts, make in modes:
+        lengths, certified = [], []
+        for d in shifts:
+            r = plan_swarm(make(d), config=config)
+            lengths.append([float(x) for x in np.asarray(r.length)])
+            certified.append(bool(r.feasible))
+        arr = np.asarray(lengths)
+        spread = np.ptp(arr, axis=0) / arr.min(axis=0)
+        out[mode] = {
+            "shifts_m": list(shifts),
+            "lengths_m": [[round(x, 4) for x in row] for row in lengths],
+            "certified": certified,
+            "relative_spread": [float(x) for x in spread],
+            "max_relative_spread": float(spread.max()),
+        }
+    out["wall_s"] = time.perf_counter() - t0
+    return out
 
 
 def main(argv=None) -> int:

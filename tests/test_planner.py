@@ -478,6 +478,57 @@ def test_plan_is_invariant_to_rigid_motion(planned):
     np.testing.assert_allclose(np.asarray(r2.curves.control_points), cp, atol=1e-5)
 
 
+@_PLANNED
+def test_translated_copy_gets_the_same_plan_to_the_last_bit(planned):
+    """Each swarm is solved in its local frame (its first start, a 2^-27 m
+    grid), so translating a scenario translates the plan exactly: the same
+    lengths bit for bit and the control points moved by the offset to the
+    rounding of the sum. (Solved in world coordinates, the chaotic solve
+    amplified the different arithmetic into another local optimum.)"""
+    s, r = planned
+    shift = np.array([1234.5678, -987.654321])
+    moved = s.transformed(np.eye(2), shift)
+    r2 = plan_swarm(moved, config=CFG)
+    assert r2.feasible == r.feasible
+    np.testing.assert_array_equal(r2.length, r.length)
+    np.testing.assert_array_equal(r2.max_curvature, r.max_curvature)
+    cp = np.asarray(r.curves.control_points) + shift
+    np.testing.assert_allclose(np.asarray(r2.curves.control_points), cp, rtol=0,
+                               atol=1e-12)
+
+
+def test_local_frame_of_a_translated_problem_is_the_same_problem():
+    """The host-side local frame: the origin is the first active vehicle's
+    start, positions (poses, balls, boxes) are relative to it on the grid, and
+    a copy translated by an offset whose sum rounds has the identical local
+    problem; directions, bounds and masks pass through."""
+    from phjax.planning._swarm import LOCAL_GRID, _local_frame
+
+    s = _scenario()
+    prob = s.to_problem()
+    prob = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], prob)
+    off = np.array([5012.3456789, -321.987654321])
+    moved = dataclasses.replace(
+        prob,
+        **{f: getattr(prob, f) + off for f in
+           ("start", "goal", "obstacle_center", "obstacle_lo", "obstacle_hi")},
+    )
+    (a, oa), (b, ob) = _local_frame(prob), _local_frame(moved)
+    np.testing.assert_array_equal(oa, prob.start[:, 0])
+    np.testing.assert_array_equal(ob, moved.start[:, 0])
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        np.testing.assert_array_equal(x, y, err_msg=f.name)
+        np.testing.assert_array_equal(np.asarray(x).dtype, np.asarray(y).dtype)
+    assert np.all(a.start[:, 0] == 0.0)
+    grid = a.goal / LOCAL_GRID
+    np.testing.assert_array_equal(grid, np.round(grid))
+    np.testing.assert_allclose(a.goal + oa[:, None], prob.goal, rtol=0,
+                               atol=LOCAL_GRID)
+    np.testing.assert_array_equal(a.start_direction, prob.start_direction)
+    np.testing.assert_array_equal(a.obstacle_radius, prob.obstacle_radius)
+
+
 @_PLANNED  # the shapes and settings of `planned`: no new compile
 def test_infeasible_problem_reports_violations():
     s = _scenario(kmax=0.02)  # turning radius 50 m: cannot fit in the box

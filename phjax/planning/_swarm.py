@@ -55,6 +55,11 @@ plan of
 the two stages is kept (for swarms certified in both: the shorter). Both stages
 share one compiled solver.
 
+Local frame: every swarm is solved relative to its first vehicle's start, its
+positions rounded to a 2^-27 m grid (:func:`_local_frame`), and its curves
+moved back; a translated copy of a scenario is then the same problem to the
+last bit and gets the same plan, however the translation rounded.
+
 Escalation: a swarm that fails certification is re-planned up a ladder (new
 seed and doubled refinement slacks; twice the restarts and 1.5 times the steps;
 one more segment) while the solving time so far is below
@@ -465,6 +470,49 @@ def plan_problems(
     return _plan_arrays(problems, method, config, config.max_segments or 1, devices)
 
 
+#: grid [m] of the local frame's coordinates (:func:`_local_frame`): 2^-27 m,
+#: about 7.5 nm, coarser than the rounding of a translation (the ulp of 1 km
+#: is 1.1e-13 m) and far below every tolerance of the certificate
+LOCAL_GRID = 2.0**-27
+
+
+def _local_frame(prob: SwarmProblem):
+    """Each swarm in its local frame: ``(local problem (NumPy), origin (N,
+    dim))``. The origin is the swarm's first vehicle's start; positions (poses
+    and obstacles) relative to it are rounded to :data:`LOCAL_GRID`.
+
+    The solve is chaotic in its inputs (a nanometre can send a restart into
+    another local optimum), so without this a translated copy of a problem,
+    whose coordinates differ from the original's by rounding, got another
+    plan. In the local frame a translated copy is the same problem to the
+    last bit (unless a coordinate lies within rounding of a grid point's
+    midpoint), so a vehicle's plan does not depend on where the world's
+    origin is, and scenarios far from the origin (map coordinates of 1e6 m)
+    are solved without the cancellation of their large coordinates."""
+    prob = jax.tree_util.tree_map(np.asarray, prob)
+    first = np.argmax(prob.agent_mask, axis=-1)
+    origin = np.take_along_axis(prob.start, first[:, None, None], axis=1)[:, 0]
+
+    def local(x):
+        d = x - origin[:, None, :]
+        return (np.round(d / LOCAL_GRID) * LOCAL_GRID).astype(x.dtype)
+
+    fields = ("start", "goal", "obstacle_center", "obstacle_lo", "obstacle_hi")
+    return dataclasses.replace(
+        prob, **{f: local(getattr(prob, f)) for f in fields}
+    ), origin
+
+
+def _translated(out: dict, origin) -> dict:
+    """``_plan_arrays``' dict with its curves moved from the local frame back
+    to the world (control points plus each swarm's origin)."""
+    from .. import PHQuintic
+
+    cp = np.asarray(out["curves"].control_points)
+    cp = cp + origin[:, None, None, None, :].astype(cp.dtype)
+    return dict(out, curves=PHQuintic(cp, np.asarray(out["curves"].preimage)))
+
+
 def _plan_arrays(
     prob: SwarmProblem,
     method: str,
@@ -473,8 +521,18 @@ def _plan_arrays(
     devices=None,
     progress=None,
 ):
+    """Plan a batch of swarms, each in its local frame (:func:`_local_frame`):
+    the curves come back in the world frame, the certificate is the local
+    problem's (the same margins up to the grid's rounding, far below every
+    tolerance)."""
     if method not in ("gradient", "thesis"):
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
+    local, origin = _local_frame(prob)
+    out = _plan_local(local, method, config, k_max, devices, progress)
+    return _translated(out, origin)
+
+
+def _plan_local(prob, method, config, k_max, devices, progress):
     dtype = prob.start.dtype
     # max_segments is passed as k_max: strip it so that stage 1 compiles once
     cfg = _traced_config(config).data(dtype)
