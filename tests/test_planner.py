@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from phjax import PHQuintic
 from phjax import curvature as phjax_curvature
 from phjax.planning import (
     Obstacle,
@@ -497,36 +498,110 @@ def test_translated_copy_gets_the_same_plan_to_the_last_bit(planned):
                                atol=1e-12)
 
 
-def test_local_frame_of_a_translated_problem_is_the_same_problem():
+def _ball_scenario():
+    """`_scenario` with balls in place of its boxes (the same shapes: no new
+    compile), so that the local frame also turns it."""
+    s = _scenario()
+    balls = (Obstacle("circle", center=(22.0, 12.0), radius=2.0),) + tuple(
+        Obstacle("circle", center=(1000.5 + 10 * i, 1000.5), radius=0.5)
+        for i in range(3)
+    )
+    return dataclasses.replace(s, obstacles=balls)
+
+
+def _turn(deg):
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+
+@_PLANNED
+def test_turned_copy_gets_the_same_plan_to_the_last_bit():
+    """Without boxes the local frame also turns the swarm (its first heading
+    along +x), so a copy turned by 37 degrees and moved, whose coordinates
+    differ from the original's by the rounding of the rotation, gets the
+    same lengths bit for bit and the curves turned and moved to rounding;
+    their preimages are turned too (the hodograph they give is the turned
+    one)."""
+    s = _ball_scenario()
+    r = plan_swarm(s, config=CFG)
+    rot, shift = _turn(37.0), np.array([-321.5, 77.25])
+    r2 = plan_swarm(s.transformed(rot, shift), config=CFG)
+    assert r2.feasible == r.feasible
+    np.testing.assert_array_equal(r2.length, r.length)
+    np.testing.assert_array_equal(r2.max_curvature, r.max_curvature)
+    cp = np.asarray(r.curves.control_points) @ rot.T + shift
+    cp2 = np.asarray(r2.curves.control_points)
+    np.testing.assert_allclose(cp2, cp, rtol=0, atol=1e-9)
+    again = PHQuintic.from_preimage(cp2[..., 0, :], r2.curves.preimage)
+    np.testing.assert_allclose(np.asarray(again.control_points), cp2, rtol=0,
+                               atol=1e-9)
+
+
+def test_local_frame_of_a_moved_problem_is_the_same_problem():
     """The host-side local frame: the origin is the first active vehicle's
-    start, positions (poses, balls, boxes) are relative to it on the grid, and
-    a copy translated by an offset whose sum rounds has the identical local
-    problem; directions, bounds and masks pass through."""
+    start, positions (poses, balls, boxes) are relative to it on the grid, a
+    swarm with a box is not turned, one without is turned so that its first
+    heading is +x, and a moved (and, without boxes, turned) copy has the
+    identical local problem; bounds and masks pass through."""
     from phjax.planning._swarm import LOCAL_GRID, _local_frame
 
-    s = _scenario()
-    prob = s.to_problem()
-    prob = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], prob)
+    def batched(s):
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[None], s.to_problem())
+
     off = np.array([5012.3456789, -321.987654321])
-    moved = dataclasses.replace(
-        prob,
-        **{f: getattr(prob, f) + off for f in
-           ("start", "goal", "obstacle_center", "obstacle_lo", "obstacle_hi")},
-    )
-    (a, oa), (b, ob) = _local_frame(prob), _local_frame(moved)
-    np.testing.assert_array_equal(oa, prob.start[:, 0])
-    np.testing.assert_array_equal(ob, moved.start[:, 0])
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        np.testing.assert_array_equal(x, y, err_msg=f.name)
-        np.testing.assert_array_equal(np.asarray(x).dtype, np.asarray(y).dtype)
-    assert np.all(a.start[:, 0] == 0.0)
-    grid = a.goal / LOCAL_GRID
-    np.testing.assert_array_equal(grid, np.round(grid))
-    np.testing.assert_allclose(a.goal + oa[:, None], prob.goal, rtol=0,
-                               atol=LOCAL_GRID)
-    np.testing.assert_array_equal(a.start_direction, prob.start_direction)
-    np.testing.assert_array_equal(a.obstacle_radius, prob.obstacle_radius)
+    for s, deg in ((_scenario(), 0.0), (_ball_scenario(), 123.4)):
+        prob, moved = batched(s), batched(s.transformed(_turn(deg), off))
+        if deg:  # the turned copy's relative coordinates carry rounding
+            rel = (prob.goal - prob.start[:, :1]) @ _turn(deg).T
+            assert not np.array_equal(moved.goal - moved.start[:, :1], rel)
+        (a, oa, ra), (b, ob, rb) = _local_frame(prob), _local_frame(moved)
+        np.testing.assert_array_equal(oa, prob.start[:, 0])
+        np.testing.assert_array_equal(ob, moved.start[:, 0])
+        for f in dataclasses.fields(a):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            np.testing.assert_array_equal(x, y, err_msg=f.name)
+            np.testing.assert_array_equal(np.asarray(x).dtype, np.asarray(y).dtype)
+        assert np.all(a.start[:, 0] == 0.0)
+        grid = a.goal / LOCAL_GRID
+        np.testing.assert_array_equal(grid, np.round(grid))
+        world = np.einsum("bij,baj->bai", ra, a.goal) + oa[:, None]
+        np.testing.assert_allclose(world, prob.goal, rtol=0, atol=LOCAL_GRID)
+        np.testing.assert_array_equal(a.obstacle_radius, prob.obstacle_radius)
+        np.testing.assert_array_equal(a.max_curvature, prob.max_curvature)
+        if deg == 0.0:  # boxes: not turned
+            np.testing.assert_array_equal(ra[0], np.eye(2))
+            np.testing.assert_array_equal(a.start_direction, prob.start_direction)
+        else:
+            np.testing.assert_allclose(a.start_direction[0, 0], [1.0, 0.0],
+                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(rb[0], _turn(deg) @ ra[0], atol=1e-12)
+            r = a.obstacle_radius[..., None]
+            np.testing.assert_array_equal(a.obstacle_lo, a.obstacle_center - r)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_local_curves_come_back_turned_and_moved(dim):
+    """`_to_world` turns the preimage by the half angle (planar complex,
+    spatial quaternion about z), so the curve it describes is the local curve
+    turned and moved: its control points rebuilt from the new preimage are the
+    turned control points, and an unturned swarm passes through bit for bit."""
+    from phjax.planning._swarm import _to_world
+
+    rng = np.random.default_rng(dim)
+    pre = rng.normal(size=(2, 2, 1, 3, 2 if dim == 2 else 4))
+    cp = np.asarray(PHQuintic.from_preimage(np.zeros((2, 2, 1, dim)), pre)
+                    .control_points)
+    rot = np.broadcast_to(np.eye(dim), (2, dim, dim)).copy()
+    rot[0, :2, :2] = _turn(-140.0)
+    origin = rng.normal(size=(2, dim)) * 100
+    out = _to_world({"curves": PHQuintic(cp, pre)}, origin, rot)
+    cp2, pre2 = np.asarray(out["curves"].control_points), out["curves"].preimage
+    want = np.einsum("ij,...j->...i", rot[0], cp[0]) + origin[0]
+    np.testing.assert_allclose(cp2[0], want, rtol=0, atol=1e-12)
+    again = PHQuintic.from_preimage(cp2[..., 0, :], pre2).control_points
+    np.testing.assert_allclose(np.asarray(again), cp2, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(pre2)[1], pre[1])
+    np.testing.assert_array_equal(cp2[1], cp[1] + origin[1])
 
 
 @_PLANNED  # the shapes and settings of `planned`: no new compile

@@ -55,10 +55,12 @@ plan of
 the two stages is kept (for swarms certified in both: the shorter). Both stages
 share one compiled solver.
 
-Local frame: every swarm is solved relative to its first vehicle's start, its
-positions rounded to a 2^-27 m grid (:func:`_local_frame`), and its curves
-moved back; a translated copy of a scenario is then the same problem to the
-last bit and gets the same plan, however the translation rounded.
+Local frame: every swarm is solved relative to its first vehicle's start,
+turned about z so that its heading points along +x (unless the swarm has box
+obstacles), its positions rounded to a 2^-27 m grid (:func:`_local_frame`),
+and its curves moved back; a translated or turned copy of a scenario is then
+the same problem to the last bit and gets the same plan, however the
+transformation rounded.
 
 Escalation: a swarm that fails certification is re-planned up a ladder (new
 seed and doubled refinement slacks; twice the restarts and 1.5 times the steps;
@@ -472,45 +474,104 @@ def plan_problems(
 
 #: grid [m] of the local frame's coordinates (:func:`_local_frame`): 2^-27 m,
 #: about 7.5 nm, coarser than the rounding of a translation (the ulp of 1 km
-#: is 1.1e-13 m) and far below every tolerance of the certificate
+#: is 1.1e-13 m) or a rotation and far below every tolerance of the certificate
 LOCAL_GRID = 2.0**-27
+#: grid of the local frame's unit directions (renormalised after rounding)
+LOCAL_DIRECTION_GRID = 2.0**-40
 
 
-def _local_frame(prob: SwarmProblem):
-    """Each swarm in its local frame: ``(local problem (NumPy), origin (N,
-    dim))``. The origin is the swarm's first vehicle's start; positions (poses
-    and obstacles) relative to it are rounded to :data:`LOCAL_GRID`.
+def _snap(x, grid: float):
+    return np.round(x / grid) * grid
+
+
+def _local_frame(prob: SwarmProblem, turn: bool = True):
+    """Each swarm in its local frame: ``(local problem (NumPy), origin (B, dim),
+    rotation (B, dim, dim))``, world ``x = origin + rotation @ local``.
+
+    The origin is the swarm's first vehicle's start. Where ``turn`` and the
+    swarm has no box obstacle (axis-aligned boxes do not turn with the frame)
+    the frame is also turned about ``z`` so that that start's heading points along +x (in
+    3D its horizontal part; no turn where it is vertical). Positions (poses
+    and balls) are then rounded to :data:`LOCAL_GRID` and, in a turned swarm,
+    directions to :data:`LOCAL_DIRECTION_GRID` (and renormalised).
 
     The solve is chaotic in its inputs (a nanometre can send a restart into
-    another local optimum), so without this a translated copy of a problem,
-    whose coordinates differ from the original's by rounding, got another
-    plan. In the local frame a translated copy is the same problem to the
-    last bit (unless a coordinate lies within rounding of a grid point's
+    another local optimum), so without this a translated or turned copy of a
+    problem, whose coordinates differ from the original's by rounding, got
+    another plan. In the local frame the copy is the same problem to the last
+    bit (unless a coordinate lies within rounding of a grid point's
     midpoint), so a vehicle's plan does not depend on where the world's
-    origin is, and scenarios far from the origin (map coordinates of 1e6 m)
-    are solved without the cancellation of their large coordinates."""
+    origin is or how its axes are turned, and scenarios far from the origin
+    (map coordinates of 1e6 m) are solved without the cancellation of their
+    large coordinates."""
+    from ._problem import OBSTACLE_BALL, OBSTACLE_BOX
+
     prob = jax.tree_util.tree_map(np.asarray, prob)
-    first = np.argmax(prob.agent_mask, axis=-1)
-    origin = np.take_along_axis(prob.start, first[:, None, None], axis=1)[:, 0]
+    nb, dim = prob.start.shape[0], prob.start.shape[-1]
+    first = np.argmax(prob.agent_mask, axis=-1)[:, None, None]
+    origin = np.take_along_axis(prob.start, first, axis=1)[:, 0]
+    heading = np.take_along_axis(prob.start_direction, first, axis=1)[:, 0]
+    boxes = np.any(prob.obstacle_mask & (prob.obstacle_kind == OBSTACLE_BOX), -1)
+    turn = turn & ~boxes & (np.hypot(heading[:, 0], heading[:, 1]) > 1e-6)
+    angle = np.where(turn, np.arctan2(heading[:, 1], heading[:, 0]), 0.0)
+    rot = np.broadcast_to(np.eye(dim), (nb, dim, dim)).copy()
+    c, s = np.where(turn, np.cos(angle), 1.0), np.where(turn, np.sin(angle), 0.0)
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1] = c, -s, s, c
 
-    def local(x):
-        d = x - origin[:, None, :]
-        return (np.round(d / LOCAL_GRID) * LOCAL_GRID).astype(x.dtype)
+    def to_local(x):  # rotation^T x, swarm by swarm
+        return np.einsum("bij,b...i->b...j", rot, x)
 
-    fields = ("start", "goal", "obstacle_center", "obstacle_lo", "obstacle_hi")
-    return dataclasses.replace(
-        prob, **{f: local(getattr(prob, f)) for f in fields}
-    ), origin
+    def position(x):
+        d = to_local(x - origin[:, None, :])
+        return _snap(d, LOCAL_GRID).astype(x.dtype)
+
+    def direction(x):  # unturned swarms' directions pass through
+        d = _snap(to_local(x), LOCAL_DIRECTION_GRID)
+        n = np.linalg.norm(d, axis=-1, keepdims=True)
+        d = np.where(n > 0, d / np.where(n > 0, n, 1.0), d)
+        return np.where(turn[:, None, None], d, x).astype(x.dtype)
+
+    center = position(prob.obstacle_center)
+    ball = (prob.obstacle_kind == OBSTACLE_BALL)[..., None] & turn[:, None, None]
+    r = prob.obstacle_radius[..., None].astype(center.dtype)
+    local = dataclasses.replace(
+        prob,
+        start=position(prob.start),
+        goal=position(prob.goal),
+        start_direction=direction(prob.start_direction),
+        goal_direction=direction(prob.goal_direction),
+        obstacle_center=center,
+        # a turned ball's box is its centre +- r; boxes are never turned
+        obstacle_lo=np.where(ball, center - r, position(prob.obstacle_lo)),
+        obstacle_hi=np.where(ball, center + r, position(prob.obstacle_hi)),
+    )
+    return local, origin, rot
 
 
-def _translated(out: dict, origin) -> dict:
+def _to_world(out: dict, origin, rot) -> dict:
     """``_plan_arrays``' dict with its curves moved from the local frame back
-    to the world (control points plus each swarm's origin)."""
+    to the world: control points turned and moved by each swarm's origin, the
+    preimage turned by the half angle (planar: times ``e^{i theta/2}``;
+    spatial: the quaternion ``(cos theta/2, 0, 0, sin theta/2)`` times ``A``,
+    a turn about ``z``)."""
     from .. import PHQuintic
 
     cp = np.asarray(out["curves"].control_points)
-    cp = cp + origin[:, None, None, None, :].astype(cp.dtype)
-    return dict(out, curves=PHQuintic(cp, np.asarray(out["curves"].preimage)))
+    pre = np.asarray(out["curves"].preimage)
+    r = rot.astype(cp.dtype)
+    cp = np.einsum("bij,b...j->b...i", r, cp) + origin[:, None, None, None, :]
+    half = 0.5 * np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    turned = half != 0.0  # unturned swarms' preimages pass through exactly
+    c = np.where(turned, np.cos(half), 1.0).astype(pre.dtype)[:, None, None, None]
+    s = np.where(turned, np.sin(half), 0.0).astype(pre.dtype)[:, None, None, None]
+    a = np.moveaxis(pre, -1, 0)
+    if pre.shape[-1] == 2:  # (c + i s) (u + i v)
+        turned_pre = [c * a[0] - s * a[1], s * a[0] + c * a[1]]
+    else:  # (c, 0, 0, s) (a0, a1, a2, a3), Hamilton product
+        turned_pre = [c * a[0] - s * a[3], c * a[1] - s * a[2],
+                      c * a[2] + s * a[1], c * a[3] + s * a[0]]
+    pre = np.stack(turned_pre, -1)
+    return dict(out, curves=PHQuintic(cp.astype(r.dtype), pre))
 
 
 def _plan_arrays(
@@ -523,13 +584,15 @@ def _plan_arrays(
 ):
     """Plan a batch of swarms, each in its local frame (:func:`_local_frame`):
     the curves come back in the world frame, the certificate is the local
-    problem's (the same margins up to the grid's rounding, far below every
+    problem's (the same margins up to the grids' rounding, far below every
     tolerance)."""
     if method not in ("gradient", "thesis"):
         raise ValueError(f"`method` must be 'gradient' or 'thesis', got {method!r}")
-    local, origin = _local_frame(prob)
+    # the thesis' spatial construction (free angles (0, 0)) depends on the
+    # frame: it is built in the scenario's own axes, only moved
+    local, origin, rot = _local_frame(prob, turn=method != "thesis")
     out = _plan_local(local, method, config, k_max, devices, progress)
-    return _translated(out, origin)
+    return _to_world(out, origin, rot)
 
 
 def _plan_local(prob, method, config, k_max, devices, progress):
