@@ -490,10 +490,11 @@ def _local_frame(prob: SwarmProblem, turn: bool = True):
 
     The origin is the swarm's first vehicle's start. Where ``turn`` and the
     swarm has no box obstacle (axis-aligned boxes do not turn with the frame)
-    the frame is also turned about ``z`` so that that start's heading points along +x (in
-    3D its horizontal part; no turn where it is vertical). Positions (poses
-    and balls) are then rounded to :data:`LOCAL_GRID` and, in a turned swarm,
-    directions to :data:`LOCAL_DIRECTION_GRID` (and renormalised).
+    the frame is also turned about ``z`` so that that start's heading points
+    along +x (in 3D its horizontal part; no turn where it is vertical).
+    Positions (poses and balls) are then rounded to :data:`LOCAL_GRID` and,
+    in a turned swarm, directions to :data:`LOCAL_DIRECTION_GRID` (and
+    renormalised).
 
     The solve is chaotic in its inputs (a nanometre can send a restart into
     another local optimum), so without this a translated or turned copy of a
