@@ -681,15 +681,29 @@ def _maximiser_samples(params, problem, n_seg, branch):
     return jnp.clip(t, 0.0, 1.0)
 
 
+#: the constrained solve's largest penalty in float32 (float64: ALConfig's
+#: 1e9). Grown further, the merit function's rounding outgrows the line
+#: search's Armijo decrease (thesis-2d: a value of 119 rose by 1.7e-3 along the
+#: steepest descent at a step of 1.7e-6), the L-BFGS solves stop after a few
+#: iterations, and level 0 ended 7 % over a curvature bound; with 1e3 it
+#: certifies (1e4 still left a pair 0.13 m short)
+F32_PENALTY_MAX = 1e3
+
+
 def _refine(params, problems, n_seg, branch, cfg: PlanConfig):
     """Constrained solve (augmented Lagrangian, L-BFGS inside) from the penalty
     solver's iterate, per swarm ``(N, A, ...)``: drives every sampled violation
     of the tightened constraints below ``refine_tolerance``; each swarm stops at
-    its own tolerance. Returns the parameters and the final violation ``(N,)``."""
+    its own tolerance (in float32 with the penalty capped at
+    :data:`F32_PENALTY_MAX`). Returns the parameters and the final violation
+    ``(N,)``."""
+    dtype = jax.tree_util.tree_leaves(params)[0].dtype
+    low = {"penalty_max": F32_PENALTY_MAX} if jnp.finfo(dtype).bits < 64 else {}
     al = ALConfig(
         outer_steps=cfg.refine_outer_steps,
         inner_steps=cfg.refine_inner_steps,
         tolerance=cfg.refine_tolerance,
+        **low,
     )
 
     def one(p, q, k, b):
