@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import rotation_2d
 
 from phjax import PHQuintic
 from phjax import curvature as phjax_curvature
@@ -510,8 +511,7 @@ def _ball_scenario():
 
 
 def _turn(deg):
-    a = np.deg2rad(deg)
-    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return rotation_2d(np.deg2rad(deg))
 
 
 @_PLANNED

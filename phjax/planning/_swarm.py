@@ -565,6 +565,7 @@ def _to_world(out: dict, origin, rot) -> dict:
     turned = half != 0.0  # unturned swarms' preimages pass through exactly
     c = np.where(turned, np.cos(half), 1.0).astype(pre.dtype)[:, None, None, None]
     s = np.where(turned, np.sin(half), 0.0).astype(pre.dtype)[:, None, None, None]
+    # geometry's qmul in NumPy: eager jnp ops here compiled a program per shape
     a = np.moveaxis(pre, -1, 0)
     if pre.shape[-1] == 2:  # (c + i s) (u + i v)
         turned_pre = [c * a[0] - s * a[1], s * a[0] + c * a[1]]
