@@ -209,8 +209,11 @@ def test_a_lost_target_is_searched_for_on_a_ring_about_its_estimate(scenario):
         v["start"]["position"] = list(s)
         v["goal"]["position"] = [s[0] + 50.0, s[1], s[2]]
     d["tracking"] = {**d["tracking"], "interval_s": 2.0}
-    d["target"] = {"model": "straight", "start": [300.0, 20.0], "heading_deg": 0.0,
-                   "speed": 9.0}
+    # straight: a turn at 0 deg/s in a domain it never reaches (the static
+    # model flags of the noise-free run above: the same compiled loop)
+    d["target"] = {"model": "turn", "start": [300.0, 20.0], "heading_deg": 0.0,
+                   "speed": 9.0, "turn_rate_deg": 0.0,
+                   "domain": [-2000.0, -2000.0, 2000.0, 2000.0]}
     res = track_target(Scenario.from_dict(d), runs=RUNS, steps=STEPS,
                        key=jr.PRNGKey(1))
     assert not res.visible.any()
