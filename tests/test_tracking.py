@@ -354,11 +354,14 @@ def test_a_popup_is_kept_clear_of_from_the_step_a_camera_sees_it(scenario):
     start = tuple(scenario.vehicles[0].start.position)
     late = Obstacle("sphere", center=start, radius=3.0)
     never = Obstacle("sphere", center=(0.0, 40.0, 45.0), radius=3.0)
+    # a 3D box that never appears either: the shapes of the located run below
+    never_box = Popup(Obstacle("box", min=(60.0, 60.0, 35.0), max=(70.0, 70.0, 55.0)),
+                      1e6)
     res = track_target(scenario, method="thesis", runs=RUNS, steps=STEPS,
                        key=jr.PRNGKey(1), popups=[Popup(block, 0.5), Popup(late, 5.0),
-                                                  Popup(never, 1e6)])
+                                                  Popup(never, 1e6), never_box])
     first = {e["popup"]: e for e in res.popup_detections}
-    assert first[0]["time_s"] == 0.5 and 2 not in first
+    assert first[0]["time_s"] == 0.5 and 2 not in first and 3 not in first
     assert 1 not in first or first[1]["time_s"] >= 5.0
     least = min(np.linalg.norm(np.maximum(np.maximum(-8.0 - q, q - 8.0), 0.0),
                                axis=1).min() for q in _flown_xy(res))
@@ -388,6 +391,18 @@ def test_obstacle_margin_is_a_tight_lower_bound_near_the_safety_radius(scenario)
     assert np.all(d <= 2.05 + 1e-12) and np.all(d >= 2.05 - 0.006)
 
 
+def _never_popups():
+    """Three pop-ups that never appear: with them the located run below has the
+    shapes of the pop-up run above (four pop-ups, a 3D box's samples, two
+    spheres' and two boxes' slices) and uses its compiled loop; a pop-up that
+    never appears changes nothing."""
+    from phjax.avoidance import Popup
+
+    return [Popup(Obstacle("box", min=(-8.0, 60.0), max=(8.0, 70.0)), 1e6),
+            Popup(Obstacle("sphere", center=(0.0, 40.0, 45.0), radius=3.0), 1e6),
+            Popup(Obstacle("sphere", center=(0.0, -40.0, 45.0), radius=3.0), 1e6)]
+
+
 def test_a_popup_located_by_another_vehicle_is_known_from_then(scenario):
     """The 3D block (35-55 m high) as a pop-up no camera of the chase can see
     (its samples face nowhere), located by another vehicle at t = 0: the
@@ -401,7 +416,8 @@ def test_a_popup_located_by_another_vehicle_is_known_from_then(scenario):
     mapped = track_target(Scenario.from_dict(d), method="thesis", runs=RUNS,
                           steps=STEPS, key=jr.PRNGKey(1))
     ob = Obstacle("box", min=(-8.0, -8.0, 35.0), max=(8.0, 8.0, 55.0))
-    pb = tracking_problem(scenario, num_steps=STEPS, located=[Popup(ob, 0.0)])
+    pb = tracking_problem(scenario, num_steps=STEPS, popups=_never_popups(),
+                          located=[Popup(ob, 0.0)])
     pb = pb.replace(pop_nrm=jnp.zeros_like(pb.pop_nrm))  # never facing a camera
     told = run_episodes(pb, preset_params("thesis", parse_tracking(scenario)),
                         jr.split(jr.PRNGKey(1), RUNS), method="thesis", record=True)
