@@ -32,8 +32,17 @@ VARIANTS = {
                               ("defaults", "max_curvature"): 0.05},
     "target 8 m/s turning 8 deg/s": {("target", "speed"): 8.0,
                                      ("target", "turn_rate_deg"): 8.0},
+    # added 2026-12-25 after the station-keeping weight was chosen on the
+    # variant above: fast targets that no choice was made on
+    "target 6 m/s turning 5 deg/s": {("target", "speed"): 6.0,
+                                     ("target", "turn_rate_deg"): 5.0},
+    "UAV 13 m/s, target 9 m/s turning 4 deg/s": {("defaults", "speed"): 13.0,
+                                                 ("target", "speed"): 9.0,
+                                                 ("target", "turn_rate_deg"): 4.0},
 }
 KAPPA0 = (0.0, 0.9, -0.9)  # start curvature, fractions of kmax
+#: the variants of ``--quick`` (a smoke run)
+QUICK = ("UAV 20 m/s, kmax 0.05", "target 8 m/s turning 8 deg/s")
 
 
 def variant(changes: dict):
@@ -57,7 +66,7 @@ def run(quick: bool = False, runs: int = 4) -> dict:
 
     from phjax import track_target
 
-    names = list(VARIANTS)[-2:] if quick else list(VARIANTS)
+    names = list(QUICK) if quick else list(VARIANTS)
     kappas = KAPPA0[:1] if quick else KAPPA0
     methods = METHODS[:1] if quick else METHODS
     out = {}

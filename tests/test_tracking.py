@@ -654,7 +654,7 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
 def test_chase_params_are_data_not_static():
     p = ChaseParams.create(lead_time=1.0)
     leaves = jax.tree_util.tree_leaves(p)
-    assert len(leaves) == 12
+    assert len(leaves) == 13
     assert all(isinstance(x, jnp.ndarray) for x in leaves)
     raw = _to_raw(p)
     back = _from_raw(raw, p)

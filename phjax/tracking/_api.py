@@ -35,14 +35,19 @@ __all__ = ["PRESETS", "TrackingResult", "preset_params", "save_tracking_result",
 #: coverage-by-two 0.88 -> 0.90, every other gain within 0.003), so the
 #: simplest such preset ships. Held out (8 runs, key 11): coverage-by-two
 #: 0.988 / 0.989 / 0.644 (a UAV fails) / 0.989 against the thesis rule's
-#: 0.965 / 0.950 / 0.619 / 0.985, RMSE lower on all four. The selection acts
+#: 0.965 / 0.950 / 0.619 / 0.985, RMSE lower on all four. ``station_weight``
+#: 13.5 (2026-12-25): chosen on a fast target (tracking-known with the target
+#: at 8 m/s turning 8 deg/s, 4 runs, key 11, three start curvatures), where
+#: coverage-by-two rose from 0.77-0.79 to 0.84-0.88 (weights 3-12 gave
+#: 0.84-0.89 without the speed factor, which keeps the slow built-ins' choice
+#: as before: tracking-known 0.989 either way, 8 runs). The selection acts
 #: through a discrete choice, so ``tune_tracking`` does not tune it.
 PRESETS = {
     "thesis": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                    mag_floor=3.0, end_length=2.0),
     "tuned": dict(lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                   mag_floor=3.0, end_length=2.0, vis_weight=2.0, rule_bonus=0.5,
-                  orbit_wide=1.0),
+                  orbit_wide=1.0, station_weight=13.5),
 }
 
 

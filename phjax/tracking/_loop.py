@@ -86,7 +86,7 @@ METHODS = ("thesis", "orbit", "gradient")
     jax.tree_util.register_dataclass,
     data_fields=["lead_time", "look_gain", "heading_gain", "mag_gain", "mag_floor",
                  "end_length", "orbit_radius", "look_in", "orbit_mix", "vis_weight",
-                 "rule_bonus", "orbit_wide"],
+                 "rule_bonus", "orbit_wide", "station_weight"],
     meta_fields=[],
 )
 @dataclasses.dataclass(frozen=True)
@@ -112,8 +112,15 @@ class ChaseParams:
     for the rule's own G² extension, plus ``vis_weight`` times the fraction of
     its samples from which the filter's predicted target is in view (not for
     ``"orbit"``). ``rule_bonus`` large and ``vis_weight = 0``: the rule whenever
-    its extension passes the curvature screen. Both act through a discrete
-    choice, so they are not tuned by gradient.
+    its extension passes the curvature screen. Inside the ``vis_weight`` term,
+    ``station_weight`` (station keeping against a fast target) subtracts
+    ``station_weight · min(|v̂|²/V², 1) · d / (V · 2 s)``, with ``d`` the distance
+    at the plan's end between the target predicted there and the point the
+    optical axis hits (``ℓ`` ahead of the UAV): among plans that keep the target
+    in view it prefers the one that stays over it, so a UAV only somewhat
+    faster than its target weaves instead of overflying it and losing it in the
+    turn back (not while the swarm orbits, ``orbit_wide``). These act through
+    a discrete choice, so they are not tuned by gradient.
 
     ``orbit_wide > 0.5`` switches the swarm to the orbit rule (keeping the
     method's selection) when every UAV turns too wide to chase: its turning
@@ -136,18 +143,19 @@ class ChaseParams:
     vis_weight: jax.Array
     rule_bonus: jax.Array
     orbit_wide: jax.Array
+    station_weight: jax.Array
 
     @classmethod
     def create(cls, *, lead_time=0.0, look_gain=0.0, heading_gain=0.0, mag_gain=1.0,
                mag_floor=3.0, end_length=2.0, orbit_radius=30.0, look_in=0.0,
                orbit_mix=0.0, vis_weight=0.0, rule_bonus=1e3, orbit_wide=0.0,
-               dtype=None):
+               station_weight=0.0, dtype=None):
         dt = jnp.result_type(float) if dtype is None else dtype
         vals = dict(lead_time=lead_time, look_gain=look_gain, heading_gain=heading_gain,
                     mag_gain=mag_gain, mag_floor=mag_floor, end_length=end_length,
                     orbit_radius=orbit_radius, look_in=look_in, orbit_mix=orbit_mix,
                     vis_weight=vis_weight, rule_bonus=rule_bonus,
-                    orbit_wide=orbit_wide)
+                    orbit_wide=orbit_wide, station_weight=station_weight)
         return cls(**{k: jnp.asarray(v, dt) for k, v in vals.items()})
 
     def to_dict(self) -> dict:
@@ -414,6 +422,9 @@ def _pairs(c, alive, rs):
 GROUND_VAR = 1e-4
 #: Turn primitives of the candidate bank: end curvatures as fractions of κ_max.
 ARC_FRACTIONS = (-0.85, -0.5, -0.2, 0.0, 0.2, 0.5, 0.85)
+#: Distance scale of the station-keeping term (:class:`ChaseParams`), as the
+#: time the UAV flies it [s] (four acquisition steps at the built-ins' 0.5 s).
+STATION_SCALE_S = 2.0
 #: Relative margin of the in-loop curvature screen below κ_max.
 SCREEN_MARGIN = 5e-3
 
@@ -530,6 +541,13 @@ def _scored_bank(orbit, params, pb, wide, known, est, p, psi, kappa, look, i_v):
     lat = jnp.abs(rel[:, 0] * hv[:, 1] - rel[:, 1] * hv[:, 0])
     good = (fwd >= 0.25 * look) & (fwd <= 2.0 * look) & (lat <= look)
     vis = vis + good.astype(vis.dtype)
+    # station keeping (ChaseParams): the target predicted at the plan's end
+    # against the point the optical axis hits, weighted by the target's speed
+    # relative to the UAV's (a slow target is circled over anyway)
+    vt = est[3:5]
+    ratio2 = jnp.minimum(jnp.sum(vt * vt) / (sub.speed * sub.speed), 1.0)
+    off = safe_norm(rel - look * hv) / (STATION_SCALE_S * sub.speed)
+    vis = vis - jnp.where(wide, 0.0, params.station_weight * ratio2) * off
     score = score + jnp.where(orbit, 0.0, params.vis_weight) * vis
     s = step * jnp.asarray(SEPARATION_TIMES, pre.dtype)
     pts = jax.vmap(plan_points, (0, 0, None))(pre, starts, s)
