@@ -1,7 +1,9 @@
-"""Tracking beyond the built-in scenarios: variants of tracking-known that no
-default was chosen on (other start headings, a manoeuvring target, slower and
-faster UAVs, a fast target), each from start curvatures 0 and ±0.9 κmax, at the
-default method and the two baselines.
+"""Tracking beyond the built-in scenarios: variants of tracking-known (other
+start headings, a manoeuvring target, slower and faster UAVs, fast targets),
+each from start curvatures 0 and ±0.9 κmax, at the default method and the two
+baselines. No default was chosen on them except the station-keeping weight
+(on the 8 m/s target); the two fast targets after it are held out from that
+choice.
 
 It reports coverage by >= 1 and >= 2 cameras (from the first detection), RMSE
 after ``settle_s`` and the certified max curvature per variant and method.
