@@ -224,7 +224,9 @@ def jit(fun, *, static_argnums=(), static_argnames=()):
 
     @functools.wraps(fun)
     def wrapper(*args, **kwargs):
-        if _STATE["dir"] is None:
+        # several devices: plain jit (its own table keys on the placement;
+        # :func:`compile_cached` would trace anyway)
+        if _STATE["dir"] is None or len(jax.devices()) != 1:
             return jitted(*args, **kwargs)
         static = tuple(args[i] for i in static_argnums if i < len(args))
         static_kw = tuple(

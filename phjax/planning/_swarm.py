@@ -84,6 +84,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._aot import compile_cached
+from .._sharding import num_devices as _num_devices
+from .._sharding import pad_batch as _pad_batch
+from .._sharding import replicate as _replicate
+from .._sharding import shard as _shard
 from ._certify import MARGIN_NAMES, Certificate
 from ._compile import bucket_capacity
 from ._config import PlanConfig
@@ -138,50 +142,6 @@ def _compiled(name, fn_factory, args, on_compile=None):
     while len(_COMPILED) > _COMPILED_MAX:
         _COMPILED.popitem(last=False)
     return exe, dt
-
-
-# ------------------------------------------------------------------------ sharding
-
-
-def _num_devices(devices=None) -> int:
-    return len(jax.devices() if devices is None else devices)
-
-
-def _pad_batch(tree, n_pad: int):
-    """The batch padded with copies of its last entry, on the host (NumPy: an
-    eager ``jnp`` op would compile a program per shape; the callers place the
-    result on the devices)."""
-    if n_pad == 0:
-        return tree
-
-    def pad(x):
-        x = np.asarray(x)
-        return np.concatenate([x, np.repeat(x[-1:], n_pad, axis=0)], axis=0)
-
-    return jax.tree_util.tree_map(pad, tree)
-
-
-def _shard(tree, devices=None):
-    """Place a batch (leading axis) over all devices with a NamedSharding."""
-    devs = jax.devices() if devices is None else list(devices)
-    if len(devs) == 1:
-        return jax.tree_util.tree_map(lambda x: jax.device_put(x, devs[0]), tree)
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(np.asarray(devs), ("swarm",))
-    spec = NamedSharding(mesh, PartitionSpec("swarm"))
-    return jax.tree_util.tree_map(lambda x: jax.device_put(x, spec), tree)
-
-
-def _replicate(tree, devices=None):
-    devs = jax.devices() if devices is None else list(devices)
-    if len(devs) == 1:
-        return jax.tree_util.tree_map(lambda x: jax.device_put(x, devs[0]), tree)
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    mesh = Mesh(np.asarray(devs), ("swarm",))
-    spec = NamedSharding(mesh, PartitionSpec())
-    return jax.tree_util.tree_map(lambda x: jax.device_put(x, spec), tree)
 
 
 # ------------------------------------------------------------------------ results

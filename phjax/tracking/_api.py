@@ -412,7 +412,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
                  key=None, params: ChaseParams | None = None, steps: int | None = None,
                  interval_s: float | None = None, record: bool = True,
                  certify: bool = True, start_curvature=None,
-                 footprints=(), popups=(), located=()) -> TrackingResult:
+                 footprints=(), popups=(), located=(),
+                 devices=None) -> TrackingResult:
     """Track the scenario's target with its UAVs: Monte-Carlo closed-loop runs.
 
     Args:
@@ -444,6 +445,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
         located: ``Popup`` obstacles located by other vehicles (a mission's
             swarm), ``appears_at_s`` the time it was: kept clear of from then
             on, seen or not.
+        devices: the devices the runs are split over (default
+            ``jax.devices()``; see :func:`run_episodes`).
 
     Returns:
         :class:`TrackingResult`.
@@ -467,7 +470,8 @@ def track_target(scenario: Scenario, *, method: str = "gradient", runs: int = 1,
     if params is None:
         params = preset_params(method, cfg)
     key = jr.PRNGKey(cfg.seed) if key is None else key
-    out = run_episodes(problem, params, _keys(key, runs), method=method, record=record)
+    out = run_episodes(problem, params, _keys(key, runs), method=method, record=record,
+                       devices=devices)
     out = {k: np.asarray(v) for k, v in out.items()}
     alt = np.asarray(problem.altitude)
     final_pose = _final_pose(out, problem)

@@ -45,6 +45,7 @@ import jax.random as jr
 
 from .. import _aot
 from .._numerics import safe_div, safe_norm, tied
+from .._sharding import num_devices, replicate, shard
 from ..geometry._curve import control_points_from_preimage
 from ..perception._camera import (
     PinholeCamera,
@@ -850,12 +851,22 @@ def _episode(problem: TrackingProblem, params: ChaseParams, key, orbit, force,
 
 
 def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
-                 method: str = "gradient", record: bool = False, force=None):
+                 method: str = "gradient", record: bool = False, force=None,
+                 devices=None):
     """Monte-Carlo episodes: ``jax.vmap`` of the scanned loop over ``keys`` ``(R, 2)``.
 
     ``force`` ``(R, T, N)`` int: replay recorded candidate choices (``chosen``)
     where ``>= 0`` (``-1``: choose); with all choices fixed the loop is a smooth
     function of the parameters (gradient checks against finite differences).
+
+    ``devices`` (default ``jax.devices()``): with several, the runs are split
+    over them (padded to a multiple of their number; the padding is dropped),
+    the problem and parameters replicated; not under a transformation (there
+    the caller's placement stands). On a CPU, JAX shows its cores as devices
+    when the process sets ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
+    before it first uses JAX: 1,000 runs then take ~0.7x the one-device time on
+    two cores. A run's numbers depend on the batch it is computed in by
+    rounding only (as for any other batch size).
 
     Returns:
         dict of per-step arrays with leading ``(R, T)`` axes (see the module doc);
@@ -870,7 +881,21 @@ def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
     if force is None:
         force = jnp.full((keys.shape[0], problem.num_steps, problem.num_agents), -1)
     force = jnp.asarray(force, jnp.int32)  # one dtype: one compile
-    return _run(problem, params, keys, jnp.asarray(method == "orbit"), force, record)
+    orbit = jnp.asarray(method == "orbit")
+    leaves = jax.tree_util.tree_leaves((problem, params, keys, force))
+    ndev = num_devices(devices)
+    if ndev == 1 or any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return _run(problem, params, keys, orbit, force, record)
+    runs = keys.shape[0]
+    n_pad = (-runs) % ndev
+
+    def pad(x):
+        return jnp.concatenate([x, jnp.repeat(x[-1:], n_pad, 0)]) if n_pad else x
+
+    keys, force = shard((pad(keys), pad(force)), devices)
+    problem, params, orbit = replicate((problem, params, orbit), devices)
+    out = _run(problem, params, keys, orbit, force, record)
+    return jax.tree_util.tree_map(lambda x: x[:runs], out) if n_pad else out
 
 
 @functools.partial(_aot.jit, static_argnums=(5,))
