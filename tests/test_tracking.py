@@ -814,6 +814,45 @@ def test_choice_keeps_separation_and_range_and_the_first_uav_gives_way():
     assert k[0] == 2
 
 
+def test_choice_turns_back_before_the_communication_range_binds():
+    """Two UAVs at 1 m/s, Δt 1 s, range 10 m: of two separated, in-range
+    candidates the better-scored one that keeps the range by little (0.6 m
+    of the 4 m two intervals can open) loses to one that keeps it by more;
+    with room to spare (or the range far away) the score alone decides."""
+    from types import SimpleNamespace
+
+    from phjax.tracking._loop import (
+        COMM_LOOKAHEAD,
+        COMM_WEIGHT,
+        SEPARATION_BUFFER,
+        SEPARATION_TIMES,
+        _choose,
+    )
+
+    S = len(SEPARATION_TIMES)
+
+    def problem(rc):
+        return SimpleNamespace(altitude=jnp.zeros(2), safety_radius=jnp.ones(2),
+                               speed=jnp.ones(2), dt=jnp.asarray(1.0),
+                               comm_range=jnp.asarray(rc))
+
+    def bank(x1):  # UAV 0 held at the origin, UAV 1's candidates on the x axis
+        x = jnp.asarray([[0.0, 0.0], x1], float)
+        return jnp.stack([x, jnp.zeros_like(x)], -1)[:, :, None].repeat(S, 2)
+
+    alive, free = jnp.ones(2, bool), jnp.full(2, -1)
+    reach = 10.0 - SEPARATION_BUFFER * 2.0
+    ahead = COMM_LOOKAHEAD * 2.0
+    assert reach - 9.0 < ahead < reach - 5.0  # 9 m binds, 5 m does not
+    score = jnp.asarray([[1.0, 0.0], [1.0 + 0.5 * COMM_WEIGHT, 1.0]])
+    k, ok = _choose(problem(10.0), score, bank([9.0, 5.0]), alive, free)
+    assert k.tolist() == [0, 1] and ok.all()
+    k, ok = _choose(problem(10.0), score, bank([3.0, 5.0]), alive, free)
+    assert k.tolist() == [0, 0] and ok.all()
+    k, ok = _choose(problem(400.0), score, bank([9.0, 5.0]), alive, free)
+    assert k.tolist() == [0, 0] and ok.all()
+
+
 def test_convergence_time_is_robust_to_a_single_noisy_step():
     """The convergence time is where the error's trailing-window RMS stays below
     the threshold for good (a brute-force loop as the oracle): one late noisy

@@ -500,6 +500,14 @@ SEPARATION_TIMES = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 SEPARATION_BUFFER = 0.2
 #: Sweeps of the UAVs' choice (:func:`_choose`).
 SEPARATION_SWEEPS = 2
+#: Communication-range look-ahead of the UAVs' choice (:func:`_choose`): a
+#: candidate whose plan keeps a pair within ``R_c`` (less the buffer) by less
+#: than the distance the two can open in this many intervals,
+#: ``(V_i + V_j) Δt``, loses up to :data:`COMM_WEIGHT` of its score (linearly,
+#: all of it at the limit), so that the pair turns back before no candidate
+#: keeps the range. Nothing changes while the range does not bind.
+COMM_LOOKAHEAD = 2.0
+COMM_WEIGHT = 20.0
 
 
 def _scored_bank(orbit, params, pb, wide, known, est, p, psi, kappa, look, i_v):
@@ -643,7 +651,9 @@ def _choose(pb, score, pts, alive, force):
     less the buffer of each, at every one of :data:`SEPARATION_TIMES` (3D
     distance: the UAVs fly at their own altitudes; every pair within ``R_c``,
     stricter than a connected network); when none does, the screened
-    candidate that violates least. :data:`SEPARATION_SWEEPS` sweeps
+    candidate that violates least; among those that do, a plan that keeps the
+    range by little is scored down (:data:`COMM_LOOKAHEAD`).
+    :data:`SEPARATION_SWEEPS` sweeps
     (Gauss–Seidel): from the second on, each UAV re-chooses against every other
     UAV's latest choice, so the first ones give way too. ``force >= 0``
     replays a recorded choice. Returns ``(N,)`` indices and whether each UAV
@@ -654,16 +664,22 @@ def _choose(pb, score, pts, alive, force):
     buffer = SEPARATION_BUFFER * (pb.speed[:, None] + pb.speed[None, :]) * pb.dt
     need = pb.safety_radius[:, None] + pb.safety_radius[None, :] + buffer
     reach = pb.comm_range - buffer  # every pair within the communication range
+    ahead = COMM_LOOKAHEAD * (pb.speed[:, None] + pb.speed[None, :]) * pb.dt
 
     def one(carry, i):
         sel, done = carry  # (N, S, 3) chosen plans' positions, (N,) chosen yet
         d = safe_norm(p3[i][:, None] - sel[None])  # (K, N, S)
-        margin = jnp.minimum(jnp.min(d, -1) - need[i], reach[i] - jnp.max(d, -1))
+        comm = reach[i] - jnp.max(d, -1)  # (K, N)
+        margin = jnp.minimum(jnp.min(d, -1) - need[i], comm)
         other = done & alive & (jnp.arange(N) != i)
         worst = jnp.min(jnp.where(other, margin, jnp.inf), -1)  # (K,)
+        lim = jnp.maximum(ahead[i], 1e-9)  # (N,); 0 for hovering test UAVs
+        close = jnp.max(jnp.where(other, jnp.clip((lim - comm) / lim, 0.0, 1.0),
+                                  0.0), -1)  # (K,)
         ok = jnp.isfinite(score[i])
         safe = ok & (worst >= 0)
-        k = jnp.where(jnp.any(safe), jnp.argmax(jnp.where(safe, score[i], -jnp.inf)),
+        pref = jnp.where(safe, score[i] - COMM_WEIGHT * close, -jnp.inf)
+        k = jnp.where(jnp.any(safe), jnp.argmax(pref),
                       jnp.argmax(jnp.where(ok, worst, -jnp.inf)))
         k = jnp.where(force[i] >= 0, force[i], k)
         return (sel.at[i].set(p3[i, k]), done.at[i].set(True)), (k, jnp.any(safe))
