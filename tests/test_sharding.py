@@ -1,5 +1,4 @@
-"""Batches split over two host devices (swarms; tracking runs) equal the
-one-device run."""
+"""A batch of swarms sharded over two host devices equals the one-device run."""
 
 import os
 import subprocess
@@ -52,43 +51,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
-TRACKING = textwrap.dedent(
-    """
-    import jax
-    jax.config.update("jax_enable_x64", True)
-    import jax.random as jr
-    import numpy as np
-    from phjax import builtin_scenario
-    from phjax.planning import enable_compilation_cache
-    from phjax.tracking import parse_tracking, run_episodes, tracking_problem
-    from phjax.tracking._api import preset_params
-
-    enable_compilation_cache()
-    assert len(jax.devices()) == 2, jax.devices()
-    s = builtin_scenario("tracking-known")
-    cfg = parse_tracking(s)
-    pb = tracking_problem(s, cfg, num_steps=12)
-    params = preset_params("gradient", cfg)
-    keys = jr.split(jr.PRNGKey(3), 3)  # 3 runs: padded to 4, the padding dropped
-    two = run_episodes(pb, params, keys)
-    assert len(two["err2"].sharding.device_set) == 2, two["err2"].sharding
-    one = run_episodes(pb, params, keys, devices=jax.devices()[:1])
-    assert len(one["err2"].sharding.device_set) == 1
-    assert set(two) == set(one)
-    for k in one:
-        a, b = np.asarray(two[k]), np.asarray(one[k])
-        assert a.shape == b.shape and a.shape[:2] == (3, 12), (k, a.shape, b.shape)
-        if a.dtype.kind == "f":
-            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=k)
-        else:
-            np.testing.assert_array_equal(a, b, err_msg=k)
-    assert np.asarray(one["n_vis"]).max() >= 1  # the cameras see the target
-    print("OK")
-    """
-)
-
-
-def _run_two_devices(script):
+def test_two_device_sharded_run_equals_one_device_run():
     env = dict(os.environ)
     env["XLA_FLAGS"] = (
         env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
@@ -96,7 +59,7 @@ def _run_two_devices(script):
     env["JAX_PLATFORMS"] = "cpu"
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     proc = subprocess.run(
-        [sys.executable, "-c", script],
+        [sys.executable, "-c", SCRIPT],
         env=env,
         cwd=root,
         capture_output=True,
@@ -105,11 +68,3 @@ def _run_two_devices(script):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "OK" in proc.stdout
-
-
-def test_two_device_sharded_run_equals_one_device_run():
-    _run_two_devices(SCRIPT)
-
-
-def test_tracking_runs_split_over_two_devices_equal_the_one_device_run():
-    _run_two_devices(TRACKING)

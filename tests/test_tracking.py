@@ -5,7 +5,12 @@ One tiny shape is shared by every closed-loop test (tracking-known, 2 UAVs,
 """
 
 import copy
+import json
 import math
+import os
+import subprocess
+import sys
+import textwrap
 
 import jax
 import jax.numpy as jnp
@@ -236,6 +241,76 @@ def _end_curvatures(cp):
     k = lambda d, dd: (d[:, 0] * dd[:, 1] - d[:, 1] * dd[:, 0]) / np.sum(  # noqa: E731
         d * d, -1) ** 1.5
     return k(d0, dd0), k(d1, dd1)
+
+
+SPLIT = textwrap.dedent(
+    """
+    import json, sys
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import jax.random as jr
+    import numpy as np
+    from phjax.planning import Scenario, enable_compilation_cache
+    from phjax.tracking import parse_tracking, run_episodes, track_target
+    from phjax.tracking import tracking_problem
+    from phjax.tracking._api import preset_params
+
+    enable_compilation_cache()  # the test run's cache ($PHJAX_CACHE_DIR, conftest)
+    assert len(jax.devices()) == 2, jax.devices()
+    path, steps, runs, kappa0 = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), \
+        json.loads(sys.argv[4])
+    with open(path + ".json") as f:
+        s = Scenario.from_dict(json.load(f))
+    res = track_target(s, method="thesis", runs=runs, steps=steps,
+                       key=jr.PRNGKey(1), start_curvature=kappa0)
+    cfg = parse_tracking(s)
+    pb = tracking_problem(s, cfg, num_steps=steps, start_curvature=kappa0)
+    params = preset_params("thesis", cfg)
+    keys = jr.split(jr.PRNGKey(1), runs)
+    full = run_episodes(pb, params, keys, method="thesis", record=True)
+    one = run_episodes(pb, params, keys[:1], method="thesis", record=True)
+    assert len(full["err2"].sharding.device_set) == 2, full["err2"].sharding
+    for k in full:  # 1 run padded to 2 (the padding dropped): the same program
+        assert one[k].shape[0] == 1, (k, one[k].shape)
+        np.testing.assert_array_equal(np.asarray(one[k]), np.asarray(full[k])[:1],
+                                      err_msg=k)
+    np.savez(path + ".npz", estimate=res.estimate, positions=res.positions,
+             visible=res.visible, fix=res.fix, pieces=res.pieces,
+             err2=res.steps["err2"])
+    print("OK")
+    """
+)
+
+
+def test_runs_split_over_two_host_devices_equal_the_one_device_run(
+        scenario, noisy, tmp_path):
+    """The shared run again in a process with two host devices: its runs split
+    one per device equal this process's one-device run to rounding, and one run
+    (padded to two, the padding dropped) equals the first of them exactly."""
+    path = str(tmp_path / "split")
+    with open(path + ".json", "w") as f:
+        json.dump(scenario.to_dict(), f)
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "")
+                        + " --xla_force_host_platform_device_count=2").strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run(
+        [sys.executable, "-c", SPLIT, path, str(STEPS), str(RUNS),
+         json.dumps(list(KAPPA0))],
+        env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "OK" in proc.stdout
+    two = np.load(path + ".npz")
+    ref = dict(estimate=noisy.estimate, positions=noisy.positions,
+               visible=noisy.visible, fix=noisy.fix, pieces=noisy.pieces,
+               err2=noisy.steps["err2"])
+    for k, v in ref.items():
+        assert two[k].shape == v.shape, (k, two[k].shape, v.shape)
+        if v.dtype.kind == "f":
+            np.testing.assert_allclose(two[k], v, rtol=1e-9, atol=1e-9, err_msg=k)
+        else:
+            np.testing.assert_array_equal(two[k], v, err_msg=k)
+    assert noisy.visible.any()  # the cameras see the target: a real comparison
 
 
 def test_flown_paths_are_g2_at_every_extension(noisy):
