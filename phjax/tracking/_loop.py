@@ -880,9 +880,10 @@ def run_episodes(problem: TrackingProblem, params: ChaseParams, keys, *,
     the problem and parameters replicated; not under a transformation (there
     the caller's placement stands). On a CPU, JAX shows its cores as devices
     when the process sets ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
-    before it first uses JAX: 1,000 runs then take ~0.7x the one-device time on
-    two cores. A run's numbers depend on the batch it is computed in by
-    rounding only (as for any other batch size).
+    before it first uses JAX: 1,000 runs of tracking-known then take 0.82x the
+    one-device time on two cores (one device already keeps ~1.2 busy). A
+    run's numbers depend on the batch it is computed in by rounding only (as
+    for any other batch size).
 
     Returns:
         dict of per-step arrays with leading ``(R, T)`` axes (see the module doc);
