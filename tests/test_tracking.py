@@ -724,6 +724,11 @@ def test_cli_bad_input_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "phjax track: error:" in err
     assert main(["track", "thesis-2d", "--out", str(tmp_path)]) == 2
+    capsys.readouterr()
+    assert main(["track", "tracking-known", "--out", str(tmp_path),
+                 "--devices", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--devices must be at least 1, got 0" in err
 
 
 def test_chase_params_are_data_not_static():

@@ -2,7 +2,13 @@
 ``result.json`` and figures, print a summary.
 
 ``phjax track SCENARIO --out DIR [--method thesis|orbit|gradient] [--runs N]
-[--seed N] [--precision 32|64] [--no-figures] [--force]``
+[--seed N] [--devices N] [--precision 32|64] [--no-figures] [--force]``
+
+``--devices N`` splits the Monte-Carlo runs over ``N`` devices (on a CPU, one
+per core: ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` is set before
+JAX starts). Default 1: a process with several devices skips the cache of
+traced programs, so a warm start traces the loop again (~20 s), which only
+many runs repay.
 
 Exit status as ``phjax plan``: 0 when every constraint holds on the flown paths
 (``metrics.feasible``), 1 when not (the result is still written), 2 on bad input
@@ -32,6 +38,9 @@ def _configure(parser):
     parser.add_argument("--runs", type=int, default=1, help="Monte-Carlo runs")
     parser.add_argument("--seed", type=int, default=None,
                         help="seed (default: the scenario's tracking.seed)")
+    parser.add_argument("--devices", type=int, default=1,
+                        help="devices to split the runs over (on a CPU: cores; "
+                        "default 1)")
     parser.add_argument("--precision", choices=("32", "64"), default="64")
     parser.add_argument("--no-figures", action="store_true", help="result.json only")
     parser.add_argument("--force", action="store_true",
@@ -84,6 +93,14 @@ def _summary(res, path, num_popups=0) -> str:
 
 def run_track(args) -> int:
     """Run ``phjax track`` for parsed ``args``; returns the exit status."""
+    devices = getattr(args, "devices", 1)
+    if devices < 1:
+        return _error(f"--devices must be at least 1, got {devices}")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if devices > 1 and "xla_force_host_platform_device_count" not in flags:
+        # read when JAX starts its CPU backend, which no phjax import does
+        os.environ["XLA_FLAGS"] = (
+            f"{flags} --xla_force_host_platform_device_count={devices}").strip()
     import jax
 
     if args.precision == "64":
@@ -114,7 +131,12 @@ def run_track(args) -> int:
     from ._api import save_tracking_result, track_target
 
     key = None if args.seed is None else jr.PRNGKey(args.seed)
-    res = track_target(scenario, method=args.method, runs=args.runs, key=key)
+    have = jax.devices()
+    if len(have) < devices:  # JAX had started with fewer in this process
+        print(f"phjax track: warning: --devices {devices}: only {len(have)} "
+              "available in this process", file=sys.stderr)
+    res = track_target(scenario, method=args.method, runs=args.runs, key=key,
+                       devices=have[:devices])
     from ..avoidance._simulate import parse_popups
 
     popups = parse_popups(scenario.sections.get("popups"), 3, source=scenario.name)
