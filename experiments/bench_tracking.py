@@ -38,10 +38,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.devices < 1:
         ap.error(f"--devices must be at least 1, got {a.devices}")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:  # before JAX starts
-        os.environ["XLA_FLAGS"] = (
-            f"{flags} --xla_force_host_platform_device_count={a.devices}").strip()
+    from phjax._sharding import request_host_devices
+
+    request_host_devices(a.devices)  # before JAX starts
     import jax
 
     jax.config.update("jax_enable_x64", a.precision == "64")

@@ -11,10 +11,23 @@ JAX (the library never does; ``experiments/bench_tracking.py`` does).
 
 from __future__ import annotations
 
+import os
+
 import jax
 import numpy as np
 
-__all__ = ["num_devices", "pad_batch", "replicate", "shard"]
+__all__ = ["num_devices", "pad_batch", "replicate", "request_host_devices", "shard"]
+
+_HOST_FLAG = "xla_force_host_platform_device_count"
+
+
+def request_host_devices(n: int) -> None:
+    """Ask for ``n`` CPU devices (``XLA_FLAGS``) unless the flags already name a
+    count; read when JAX starts its CPU backend, which no phjax import does, so
+    call it before any computation. For scripts and the CLI, never on import."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if n > 1 and _HOST_FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --{_HOST_FLAG}={n}".strip()
 
 
 def num_devices(devices=None) -> int:

@@ -96,11 +96,9 @@ def run_track(args) -> int:
     devices = getattr(args, "devices", 1)
     if devices < 1:
         return _error(f"--devices must be at least 1, got {devices}")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if devices > 1 and "xla_force_host_platform_device_count" not in flags:
-        # read when JAX starts its CPU backend, which no phjax import does
-        os.environ["XLA_FLAGS"] = (
-            f"{flags} --xla_force_host_platform_device_count={devices}").strip()
+    from .._sharding import request_host_devices
+
+    request_host_devices(devices)
     import jax
 
     if args.precision == "64":
